@@ -406,3 +406,71 @@ def test_bad_queries_raise():
         Queries(good.uv, torch.tensor([0, 1, 3, 0, 0]), good.t_tgt, good.t_cam),
     )
     torch.testing.assert_close(out.points, ref.points)
+
+
+# ---- CPU-preset options (conv stem, decoder position bias) ------------------------------
+CPU_OPTIONS = dict(conv_stem=True, decoder_position_bias=True)
+
+
+def test_cpu_options_independent_cached_and_trainable():
+    model = micro(**CPU_OPTIONS)
+    v = video()
+    scene = model.encode(v)
+    many = queries(300, 4)
+    alone, among = model.decode(scene, many[:1]), model.decode(scene, many, batch_size=128)
+    torch.testing.assert_close(alone.points, among.points[:1], atol=1e-5, rtol=0)
+    uncached = model.decode(model.encode(v, cache=False), many, raw=True)
+    cached = model.decode(scene, many, raw=True)
+    for k in cached:
+        torch.testing.assert_close(cached[k], uncached[k], atol=1e-6, rtol=0)
+    q = queries(0, 4, shape=(2, 9))
+    pred = model(video(B=2), q)
+    torch.testing.assert_close(pred.points, model.decode(model.encode(video(B=2)), q).points,
+                               atol=1e-5, rtol=0)
+    (pred.points.square().mean() + pred.uv.square().mean()).backward()
+    for name in ("encoder.stem.convs.0.weight", "decoder.blocks.0.position.log_alpha",
+                 "decoder.blocks.1.position.slice_weight"):
+        assert model.get_parameter(name).grad.abs().sum() > 0, name
+
+
+def test_position_bias_is_the_explicit_formula():
+    from d4rt.model.position_bias import GAIN, PositionBias, memory_codes
+
+    torch.manual_seed(0)
+    bias = PositionBias(heads=3, max_slices=6)
+    bias.slice_weight.data.normal_(std=0.1)
+    grid, slices = (3, 4), 5
+    codes = memory_codes(grid, slices, 6, 1, torch.zeros((), dtype=torch.float64))
+    uv = torch.rand(2, 7, 2, dtype=torch.float64)
+    roles = torch.randint(0, slices, (2, 7, 3))
+    got = (bias.query_dims(uv, roles).double() @ codes.T)  # (2, heads, 7, N + 1)
+    alpha = (GAIN * bias.log_alpha.detach().double()).exp().numpy()
+    beta = GAIN * bias.slice_weight.detach().double().numpy()
+    for b in range(2):
+        for h in range(3):
+            for m in range(7):
+                logits = []
+                for s in range(slices):
+                    for i in range(grid[0]):
+                        for j in range(grid[1]):
+                            du = uv[b, m, 0].item() - (j + 0.5) / grid[1]
+                            dv = uv[b, m, 1].item() - (i + 0.5) / grid[0]
+                            same = [float(roles[b, m, r] == s) for r in range(3)]
+                            logits.append(-alpha[h] * (du * du + dv * dv) + beta[:, h] @ same)
+                logits = np.array(logits)
+                row = got[b, h, m, :-1].detach().numpy()
+                # equal up to a per-query constant (which cancels in the softmax)
+                np.testing.assert_allclose(row - row[0], logits - logits[0], atol=1e-4)
+                # the aspect token (no position, no slice) sits at the image centre
+                centre = -alpha[h] * ((uv[b, m] - 0.5) ** 2).sum().item()
+                np.testing.assert_allclose(got[b, h, m, -1].item() - row[0], centre - logits[0], atol=1e-4)
+
+
+def test_conv_stem_keeps_token_order():
+    model = micro(conv_stem=True)
+    x = torch.rand(1, 4, 3, 32, 32)
+    y = x.clone()
+    y[:, 2:] = torch.rand(1, 2, 3, 32, 32)  # change the second tubelet slice only
+    a, b = model.encoder.stem(x), model.encoder.stem(y)
+    assert a.shape == (1, 8, 32)
+    assert torch.equal(a[:, :4], b[:, :4]) and (a[:, 4:] - b[:, 4:]).abs().min() > 0

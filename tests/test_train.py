@@ -19,6 +19,7 @@ from d4rt.train import TrainConfig, Trainer
 from d4rt.train.augment import AugmentConfig, View, sample_view
 from d4rt.train.sampling import QueryConfig, boundary_mask, sample_synthetic
 from d4rt.train.trainer import lr_factor
+from d4rt.types import Queries
 
 SMALL_MODEL = {"preset": "tiny", "image_size": 32, "max_frames": 8, "enc_dim": 64, "enc_depth": 2,
                "enc_heads": 2, "enc_mlp_dim": 128, "dec_dim": 64, "dec_depth": 2, "dec_heads": 2,
@@ -99,6 +100,27 @@ def test_query_sampler_proportions(clip):
     for t in (q.t_src, q.t_tgt, q.t_cam):
         counts = torch.bincount(t, minlength=8).float() / len(t)
         assert (counts - 1 / 8).abs().max() < 0.02
+
+
+def test_synthetic_pool_cache_reuses_generated_clips(tmp_path, monkeypatch):
+    import d4rt.data.synthetic as synthetic
+    from d4rt.train.data import SyntheticSource
+
+    spec = {"num_frames": 4, "height": 16, "width": 24, "num_tracks": 0}
+    first = SyntheticSource(spec, pool=2, cache=str(tmp_path)).clip(np.random.default_rng(0))
+    assert len(list(tmp_path.glob("synthetic_*.pkl"))) == 1
+
+    def no_generation(*args):
+        raise AssertionError("a cached clip was generated again")
+
+    monkeypatch.setattr(synthetic, "generate", no_generation)
+    again = SyntheticSource(spec, pool=2, cache=str(tmp_path)).clip(np.random.default_rng(0))
+    assert np.array_equal(again.video, first.video) and np.array_equal(again.depth, first.depth)
+    query = Queries(torch.tensor([[0.3, 0.6]]), *(torch.tensor([t]) for t in (0, 3, 1)))
+    assert torch.equal(again.targets(query).points, first.targets(query).points)
+    other = SyntheticSource({**spec, "width": 32}, pool=2, cache=str(tmp_path))
+    with pytest.raises(AssertionError, match="generated again"):  # another config: another key
+        other.clip(np.random.default_rng(0))
 
 
 def test_learning_rate_schedule():

@@ -52,6 +52,12 @@ class D4RTConfig:
         clamped to [0, T-1], u, v pass through unchecked).
       default_aspect: aspect ratio used when ``encode`` is given none: W/H of the
         "original" video (ours, and OpenD4RT's training) or "one" (OpenD4RT's scripts).
+      conv_stem: add to the linear tubelet embedding a small per-frame CNN
+        (``ConvStem``, "early convolutions"; not in the paper, on for the CPU presets).
+      decoder_position_bias: add to the decoder's attention logits a learned bias on the
+        image distance between query and token and on the token's slice being the
+        query's t_src/t_tgt/t_cam slice (``PositionBias``; not in the paper, on for the
+        CPU presets).
     """
 
     image_size: int = 256
@@ -77,6 +83,8 @@ class D4RTConfig:
     resize: str = "bilinear_antialias"
     query_range: str = "strict"
     default_aspect: str = "original"
+    conv_stem: bool = False
+    decoder_position_bias: bool = False
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
@@ -166,9 +174,17 @@ def _sizes(enc, dec, **extra) -> dict:
 # backbones; giant's decoder is the paper's 8-layer ~144 M decoder (OpenD4RT's widths). The
 # small..huge decoders use 128-wide heads: on CPUs the fused attention kernel runs faster
 # with head_dim 128 than with 64 (fewer softmax exponentials per FLOP).
+CPU_OPTIONS = dict(conv_stem=True, decoder_position_bias=True)
+
 PRESETS: dict[str, dict] = {
-    "tiny": _sizes((192, 4, 3, 768), (192, 3, 3, 768), image_size=128, max_frames=16),
-    "small": _sizes((384, 12, 6, 1536), (384, 4, 3, 1536)),
+    "tiny": _sizes(
+        (192, 4, 3, 768),
+        (192, 3, 3, 768),
+        image_size=128,
+        max_frames=16,
+        **CPU_OPTIONS,
+    ),
+    "small": _sizes((384, 12, 6, 1536), (384, 4, 3, 1536), **CPU_OPTIONS),
     "base": _sizes((768, 12, 12, 3072), (768, 6, 6, 3072)),
     "large": _sizes((1024, 24, 16, 4096), (768, 8, 6, 3072)),
     "huge": _sizes((1280, 32, 16, 5120), (1024, 8, 8, 4096)),

@@ -15,6 +15,7 @@ from .decoder import KV, Decoder
 from .embeddings import QueryEmbed, sample_patches
 from .encoder import Encoder
 from .heads import Heads, activate
+from .position_bias import memory_codes
 from .preprocess import as_video, model_input
 from .scene import Scene
 
@@ -57,7 +58,14 @@ class D4RT(nn.Module):
         self.query_embed = QueryEmbed(
             cfg.dec_dim, cfg.max_frames, cfg.fourier_bands, cfg.patch_size, eps
         )
-        self.decoder = Decoder(cfg.dec_dim, cfg.dec_depth, cfg.dec_heads, cfg.dec_mlp_dim, eps)
+        self.decoder = Decoder(
+            cfg.dec_dim,
+            cfg.dec_depth,
+            cfg.dec_heads,
+            cfg.dec_mlp_dim,
+            eps,
+            cfg.max_slices if cfg.decoder_position_bias else None,
+        )
         self.heads = Heads(cfg.dec_dim)
         for module in self.modules():
             _init_weights(module)
@@ -112,7 +120,13 @@ class D4RT(nn.Module):
 
     def memory_kv(self, F: torch.Tensor) -> list[KV]:
         """Per decoder layer keys/values of the (projected, normalised) scene tokens."""
-        return self.decoder.memory_kv(self.memory_proj(F))
+        codes = None
+        if self.config.decoder_position_bias:
+            gh, gw = self.config.grid
+            slices = F.shape[1] // (gh * gw)
+            extra = F.shape[1] - slices * gh * gw
+            codes = memory_codes((gh, gw), slices, self.config.max_slices, extra, F)
+        return self.decoder.memory_kv(self.memory_proj(F), codes)
 
     @torch.no_grad()
     def encode(
@@ -235,7 +249,12 @@ class D4RT(nn.Module):
 
     def _decode_raw(self, frames, height, width, kv, queries, uv_convention):
         x = self.query_tokens(frames, height, width, queries, uv_convention)
-        return self.heads(self.decoder(x, kv))
+        position = None
+        if self.config.decoder_position_bias:
+            uv = convert_uv(queries.uv, uv_convention, "pixel_centre", width, height)
+            times = torch.stack([queries.t_src, queries.t_tgt, queries.t_cam], -1)
+            position = (uv, times // self.config.tubelet[0])
+        return self.heads(self.decoder(x, kv, position))
 
     def _finish(
         self, raw: dict, squeeze: bool, want_raw: bool, uv_convention: str, width: int, height: int

@@ -67,6 +67,37 @@ class Block(nn.Module):
         return x + self.mlp(self.norm2(x))
 
 
+class ConvStem(nn.Module):
+    """Early convolutions, per frame: a (p/4)×(p/4) patchify conv to C/4 channels, then two
+    stride-2 3×3 convs (C/2, C), GELU between (p = tubelet height = width, a multiple of
+    4); the kt frames of a tubelet are concatenated and projected by a Linear.
+
+    (B, T, 3, S, S) -> (B, N, C), tokens in the encoder's order (t' slowest, h', w').
+    """
+
+    def __init__(self, dim: int, tubelet: tuple[int, int, int]):
+        super().__init__()
+        kt, kh, kw = tubelet
+        if kh != kw or kh % 4:
+            raise ValueError(f"conv_stem needs square tubelets of a multiple of 4 pixels, got {tubelet}")
+        self.convs = nn.Sequential(
+            nn.Conv2d(3, dim // 4, kh // 4, stride=kh // 4),
+            nn.GELU(),
+            nn.Conv2d(dim // 4, dim // 2, 3, stride=2, padding=1),
+            nn.GELU(),
+            nn.Conv2d(dim // 2, dim, 3, stride=2, padding=1),
+        )
+        self.kt = kt
+        self.merge = nn.Linear(kt * dim, dim)
+
+    def forward(self, video: torch.Tensor) -> torch.Tensor:
+        B, T = video.shape[:2]
+        y = self.convs(video.flatten(0, 1))  # (B·T, C, h', w')
+        C, h, w = y.shape[1:]
+        y = y.view(B, T // self.kt, self.kt, C, h, w).permute(0, 1, 4, 5, 2, 3)
+        return self.merge(y.reshape(B, -1, self.kt * C))
+
+
 class Encoder(nn.Module):
     """Video (B, T, 3, S, S) in [0, 1] + aspect ratio (B,) -> F (B, N[+1], C).
 
@@ -79,6 +110,7 @@ class Encoder(nn.Module):
         self.cfg = cfg
         C = cfg.enc_dim
         self.patch_embed = nn.Conv3d(3, C, kernel_size=cfg.tubelet, stride=cfg.tubelet)
+        self.stem = ConvStem(C, cfg.tubelet) if cfg.conv_stem else None
         self.pos = (
             FactorisedPosEmbed(cfg.grid, cfg.max_slices, C)
             if cfg.pos_embed == "learned_factorised"
@@ -105,6 +137,8 @@ class Encoder(nn.Module):
         x = x.permute(0, 1, 4, 6, 3, 2, 5, 7).reshape(B, -1, 3 * kt * kh * kw)
         w = self.patch_embed.weight
         x = F.linear(x, w.reshape(w.shape[0], -1), self.patch_embed.bias)
+        if self.stem is not None:
+            x = x + self.stem(video)
         if self.pos is not None:
             return x + self.pos(T // kt)
         pe = sincos_flat(x.shape[1], x.shape[2], table_dtype(x), x.device)

@@ -7,6 +7,11 @@ the step).
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import pickle
+from dataclasses import asdict
 from functools import lru_cache
 from pathlib import Path
 
@@ -31,20 +36,45 @@ def _single_threaded(fn, *args):
 
 
 class SyntheticSource:
-    """A pool of ``pool`` training-split synthetic clips, generated on first use."""
+    """A pool of ``pool`` training-split synthetic clips, generated on first use.
 
-    def __init__(self, config: dict | None = None, pool: int = 256):
-        from d4rt.data.synthetic import SyntheticConfig, generate, split_seeds
+    cache: optional folder where generated clips are kept (pickles named by a hash of the
+    generator config and the seed), so a resumed or repeated run does not generate them
+    again (≈ 0.6–2 s per clip). Only point it at folders this project wrote.
+    """
+
+    def __init__(self, config: dict | None = None, pool: int = 256, cache: str | None = None):
+        from d4rt.data.synthetic import SyntheticConfig, split_seeds
 
         cfg = dict(config or {})
         if "textures" in cfg:
             cfg["textures"] = tuple(cfg["textures"])
         self.config = SyntheticConfig(**cfg)
-        seeds = split_seeds("train")
-        if not 1 <= pool <= len(seeds):
-            raise ValueError(f"synthetic pool must be in [1, {len(seeds)}], got {pool}")
+        self.seeds = split_seeds("train")
+        if not 1 <= pool <= len(self.seeds):
+            raise ValueError(f"synthetic pool must be in [1, {len(self.seeds)}], got {pool}")
         self.size = pool
-        self._get = lru_cache(maxsize=pool)(lambda j: _single_threaded(generate, self.config, seeds[j]))
+        self.cache = Path(cache) if cache else None
+        key = json.dumps(asdict(self.config), sort_keys=True).encode()
+        self.key = hashlib.sha1(key).hexdigest()[:12]
+        self._get = lru_cache(maxsize=pool)(self._load)
+
+    def _load(self, j: int):
+        from d4rt.data.synthetic import generate
+
+        seed = self.seeds[j]
+        path = self.cache / f"synthetic_{self.key}_{seed}.pkl" if self.cache else None
+        if path is not None and path.exists():
+            with open(path, "rb") as f:
+                return pickle.load(f)
+        clip = _single_threaded(generate, self.config, seed)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+            with open(tmp, "wb") as f:
+                pickle.dump(clip, f)
+            os.replace(tmp, path)
+        return clip
 
     def clip(self, rng: np.random.Generator):
         return self._get(int(rng.integers(self.size)))

@@ -52,12 +52,14 @@ def _blocks() -> tuple[type, ...]:
 
 def parameter_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
     """AdamW groups: no weight decay on norms and biases (parameters of fewer than 2 dims)
-    nor on embeddings (nn.Embedding timestep tables, learned position tables); decay on
-    every weight matrix, the linear/conv projections of the embedders included."""
+    nor on embeddings (nn.Embedding timestep tables, learned position tables) and attention
+    position biases; decay on every weight matrix, the linear/conv projections of the
+    embedders included."""
     from d4rt.model.embeddings import FactorisedPosEmbed
+    from d4rt.model.position_bias import PositionBias
 
-    tables = {id(p) for m in model.modules() if isinstance(m, (torch.nn.Embedding, FactorisedPosEmbed))
-              for p in m.parameters()}
+    plain_modules = (torch.nn.Embedding, FactorisedPosEmbed, PositionBias)
+    tables = {id(p) for m in model.modules() if isinstance(m, plain_modules) for p in m.parameters()}
     decay, plain = [], []
     for p in model.parameters():
         if p.requires_grad:
