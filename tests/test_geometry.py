@@ -402,8 +402,11 @@ def test_nasty_inputs_never_escape_as_other_errors():
 
 
 def test_rust_releases_the_gil():
-    """While one thread runs a long fit, another keeps running Python code."""
-    src, dst, _ = random_problems(13, 40000, 64, noise=0.01)
+    """While one thread runs a long fit, another keeps running Python code.
+
+    The fits are long (≈ 0.1 s) so that scheduler hiccups of a busy machine (tens of ms)
+    stay well below the bound on the longest stall."""
+    src, dst, _ = random_problems(13, 100000, 32, noise=0.01)
     before = g.get_num_threads()
     g.set_num_threads(1)
     try:
