@@ -17,6 +17,8 @@ from d4rt.eval.runners import (
     oracle_reconstruction,
     resize_bilinear,
     run_benchmark,
+    static_baseline_reconstruction,
+    static_tracks,
     unproject,
 )
 from d4rt.eval.tables import markdown_report, write_results
@@ -166,6 +168,31 @@ def test_cli_generic_with_oracle(tmp_path, monkeypatch, capsys):
     assert [s["name"] for s in data["per_sequence"]] == ["clip7", "clip8"]
     assert data["summary"]["depth"]["scale"]["delta_1"] == 1.0
     assert "Benchmark `generic`" in capsys.readouterr().out
+    args.static_tracks, args.out = True, str(tmp_path / "still")
+    assert run_eval(args) == 0
+    still = json.loads((tmp_path / "still" / "generic.json").read_text())
+    assert still["method"] == "oracle static tracks"
+    assert still["summary"]["depth"]["scale"]["delta_1"] == 1.0
+    moving = data["summary"]["tracks"]["median"]["overall"]["average_pts_within_thresh"]
+    assert still["summary"]["tracks"]["median"]["overall"]["average_pts_within_thresh"] < moving
+
+
+def test_static_tracks_hold_each_query_frame_point():
+    clip = make_clip(11, t=5, n=6)
+    clip.track_queries[:, 0] = [0, 1, 2, 3, 4, 2]
+    oracle = oracle_reconstruction(clip)
+    still = static_tracks(oracle)
+    tracks = still.track(clip.track_queries)
+    c2w = np.linalg.inv(clip.world_to_cam)
+    for n, q in enumerate([0, 1, 2, 3, 4, 2]):
+        start = clip.world_to_cam[q] @ np.append(clip.tracks_3d[n, q], 1.0)
+        for t in range(5):
+            assert tracks.points_cam[n, t] == pytest.approx(start[:3])
+            assert tracks.points_world[n, t] == pytest.approx((c2w[t] @ start)[:3])
+    assert tracks.visibility == pytest.approx(clip.visibility.astype(float))
+    baseline = static_baseline_reconstruction(clip).track(clip.track_queries)
+    assert tracks.points_cam == pytest.approx(baseline.points_cam)
+    assert still.depth is oracle.depth and still.cam_to_world is oracle.cam_to_world
 
 
 def test_resize_and_unproject():

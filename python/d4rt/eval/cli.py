@@ -14,6 +14,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from d4rt.eval.runners import (
     BENCHMARKS,
     DatasetNotFoundError,
@@ -21,6 +23,7 @@ from d4rt.eval.runners import (
     oracle_reconstruction,
     run_benchmark,
     static_baseline_reconstruction,
+    static_tracks,
 )
 from d4rt.eval.tables import markdown_report, write_results
 
@@ -36,6 +39,9 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
                         help="checkpoint (safetensors + JSON config) to evaluate; default: the "
                              "embedded model; 'oracle' returns the ground truth (sanity check); "
                              "'baseline' the trivial constant-depth / static-camera / static-points guess")
+    parser.add_argument("--static-tracks", action="store_true",
+                        help="hold every predicted track at its own query-frame point (the "
+                             "'nothing moves' baseline from the model's start points)")
     parser.add_argument("--out", default="eval_results", help="output folder for JSON and .md")
     parser.add_argument("--max-clips", type=int, default=None,
                         help="evaluate only the first N clips (quick runs)")
@@ -44,14 +50,14 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
     return parser
 
 
-def _model_reconstruct_fn(model_path: str | None) -> Callable[[Any], Any]:
-    """``video -> Reconstruction`` through the public API (imported on use)."""
+def _model_clip_fn(model_path: str | None) -> Callable[[Any], Any]:
+    """``clip -> Reconstruction`` of its video through the public API (imported on use)."""
     import d4rt
 
     model = d4rt.D4RT.from_pretrained(model_path) if model_path else None
 
-    def reconstruct(video):
-        return d4rt.reconstruct(video, model, progress=False)
+    def reconstruct(clip):
+        return d4rt.reconstruct(np.asarray(clip.video), model, progress=False)
 
     return reconstruct
 
@@ -67,11 +73,11 @@ def run_eval(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     stand_in = {"oracle": oracle_reconstruction, "baseline": static_baseline_reconstruction}.get(args.model)
-    method = args.method or args.model or "d4rt"
-    kwargs = ({"reconstruct_clip_fn": stand_in} if stand_in
-              else {"reconstruct_fn": _model_reconstruct_fn(args.model)})
-    run = run_benchmark(clips, benchmark=args.benchmark, method=method, total=count,
-                        progress=not args.no_progress, **kwargs).to_dict()
+    method = args.method or (args.model or "d4rt") + (" static tracks" if args.static_tracks else "")
+    reconstruct = stand_in or _model_clip_fn(args.model)
+    recon = (lambda clip: static_tracks(reconstruct(clip))) if args.static_tracks else reconstruct
+    run = run_benchmark(clips, reconstruct_clip_fn=recon, benchmark=args.benchmark,
+                        method=method, total=count, progress=not args.no_progress).to_dict()
     json_path, md_path = write_results(run, args.out)
     print(markdown_report([run]))
     print(f"wrote {json_path} and {md_path}")

@@ -404,6 +404,37 @@ def static_baseline_reconstruction(clip) -> SimpleNamespace:
     return rec
 
 
+class _WithTrack:
+    """``rec`` with its ``track`` replaced; every other attribute is read from ``rec``."""
+
+    def __init__(self, rec, track: Callable):
+        self._rec, self.track = rec, track
+
+    def __getattr__(self, name):
+        return getattr(self._rec, name)
+
+
+def static_tracks(rec):
+    """``rec`` whose tracks do not move in the camera frame: each track is held at the point
+    ``rec`` itself predicts at its query frame (visibility kept), and its world points follow
+    ``rec.cam_to_world``. Scored next to ``rec``, it isolates what the predicted motion adds
+    over "nothing moves", from the same start points (unlike
+    :func:`static_baseline_reconstruction`, which starts from the ground truth)."""
+
+    def track(points_txy):
+        tracks = rec.track(points_txy)
+        cam = np.asarray(tracks.points_cam, dtype=np.float64)
+        n, t = cam.shape[:2]
+        frames = np.clip(np.round(np.asarray(points_txy, dtype=np.float64)[:, 0]), 0, t - 1)
+        still = np.repeat(cam[np.arange(n), frames.astype(int)][:, None], t, axis=1)
+        c2w = np.asarray(rec.cam_to_world, dtype=np.float64)
+        world = np.einsum("tij,ntj->nti", c2w[:, :3, :3], still) + c2w[None, :, :3, 3]
+        return SimpleNamespace(points_cam=still, points_world=world,
+                               visibility=tracks.visibility)
+
+    return _WithTrack(rec, track)
+
+
 def oracle_reconstruction(clip) -> SimpleNamespace:
     """A reconstruction that returns the clip's own ground truth (a sanity check of the
     data and of the metric wiring: every score is perfect). ``track`` answers only the
