@@ -177,7 +177,9 @@ def test_killed_run_resumes_to_the_same_weights(tmp_path):
 def _distributed_worker(rank, world, out, port, fsdp):
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank),
                       WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
-    Trainer(TrainConfig(**small_config(out, steps=3, checkpoint_every=2, fsdp=fsdp))).fit(progress=False)
+    validation = {"every": 2, "clips": 1}  # every rank validates (FSDP needs them all)
+    Trainer(TrainConfig(**small_config(out, steps=3, checkpoint_every=2, fsdp=fsdp,
+                                       validation=validation))).fit(progress=False)
     torch.distributed.destroy_process_group()
 
 
@@ -197,6 +199,37 @@ def test_two_processes_match_one_process(tmp_path, fsdp):
         torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)
     state = torch.load(tmp_path / "two" / "checkpoint.pt", weights_only=False)
     assert state["step"] == 3 and set(state["model"]) == set(a)
+    log = [json.loads(x) for x in (tmp_path / "two" / "metrics.jsonl").read_text().splitlines()]
+    assert [line["step"] for line in log if "val_loss_total" in line] == [2, 3]  # rank 0 only
+
+
+def test_validation_is_held_out_fixed_and_logged(tmp_path):
+    from d4rt.data.synthetic import split_seeds
+    from d4rt.train.data import SyntheticSource, ValidationSet
+
+    cfg = TrainConfig(**small_config(tmp_path / "val", steps=3, validation={"every": 2, "clips": 2}))
+    val = ValidationSet(cfg)
+    held_out = SyntheticSource(SMALL_DATA[0]["config"], pool=2, split="val")
+    assert set(split_seeds("val")).isdisjoint(split_seeds("train"))
+    for j, (video, queries, _) in enumerate(val.examples):
+        clip = held_out.clip_at(j)
+        assert video.shape == (1, 8, 32, 32, 3) and queries.uv.shape == (1, 64, 2)
+        # an unaugmented view: a centred, evenly strided window of the held-out clip
+        view = sample_view(clip.num_frames, (32, 32), 8, (32, 32), cfg.augment_config,
+                           np.random.default_rng(0), train=False)
+        assert torch.equal(video[0], view.render(clip.video))
+    again = ValidationSet(cfg)
+    assert all(torch.equal(a[1].uv, b[1].uv) for a, b in zip(val.examples, again.examples))
+
+    trainer = Trainer(cfg)
+    trainer.fit(progress=False)
+    log = [json.loads(x) for x in (tmp_path / "val" / "metrics.jsonl").read_text().splitlines()]
+    val_lines = [line for line in log if "val_loss_total" in line]
+    assert [line["step"] for line in val_lines] == [2, 3]
+    assert val_lines[-1] == trainer.validate()  # the logged terms are those of the final weights
+    assert val_lines[0]["val_loss_total"] != val_lines[1]["val_loss_total"]
+    with pytest.raises(ValueError, match="validation"):
+        TrainConfig(validation={"clips": 2})
 
 
 def test_tiny_model_overfits_one_clip(tmp_path):

@@ -10,6 +10,11 @@ from d4rt.train.augment import AugmentConfig
 from d4rt.train.sampling import QueryConfig
 
 
+def _check_source(source: dict) -> None:
+    if source.get("kind") not in ("synthetic", "clips"):
+        raise ValueError(f"data source kind must be 'synthetic' or 'clips', got {source!r}")
+
+
 @dataclass
 class TrainConfig:
     """Everything a run needs. Sizes: ``batch_size`` clips per step over all processes,
@@ -20,6 +25,9 @@ class TrainConfig:
     data: mixture of sources, each {"kind": "synthetic", "weight": w, "config": {...
       SyntheticConfig fields}, "pool": clips kept in memory} or {"kind": "clips",
       "weight": w, "root": folder of Clip .npz files}.
+    validation: None (off) or {"every": N steps, "clips": n (default 8), "data": a source
+      (default: the first synthetic one, its ``val`` split)}: held-out loss terms logged as
+      ``val_loss_*`` every N steps and at the end.
     """
 
     model: dict = field(default_factory=lambda: {"preset": "tiny"})
@@ -46,6 +54,7 @@ class TrainConfig:
     seed: int = 0
     overfit_batch: bool = False  # reuse step 0's batch every step (a sanity check)
     threads: int | None = None
+    validation: dict | None = None
 
     def __post_init__(self):
         if isinstance(self.augment_config, dict):
@@ -71,8 +80,19 @@ class TrainConfig:
         if not self.data:
             raise ValueError("TrainConfig.data must list at least one source")
         for source in self.data:
-            if source.get("kind") not in ("synthetic", "clips"):
-                raise ValueError(f"data source kind must be 'synthetic' or 'clips', got {source!r}")
+            _check_source(source)
+        if self.validation is not None:
+            self.validation = {"clips": 8, **self.validation}
+            unknown = set(self.validation) - {"every", "clips", "data"}
+            if unknown:
+                raise ValueError(f"TrainConfig.validation: unknown options {sorted(unknown)}")
+            for name in ("every", "clips"):
+                value = self.validation.get(name)
+                if not isinstance(value, int) or value < 1:
+                    raise ValueError(f"TrainConfig.validation['{name}'] must be a positive int, "
+                                     f"got {value!r}")
+            if "data" in self.validation:
+                _check_source(self.validation["data"])
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:

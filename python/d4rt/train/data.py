@@ -36,21 +36,23 @@ def _single_threaded(fn, *args):
 
 
 class SyntheticSource:
-    """A pool of ``pool`` training-split synthetic clips, generated on first use.
+    """A pool of ``pool`` synthetic clips of one split (``train`` unless told), generated on
+    first use.
 
     cache: optional folder where generated clips are kept (pickles named by a hash of the
     generator config and the seed), so a resumed or repeated run does not generate them
     again (≈ 0.6–2 s per clip). Only point it at folders this project wrote.
     """
 
-    def __init__(self, config: dict | None = None, pool: int = 256, cache: str | None = None):
+    def __init__(self, config: dict | None = None, pool: int = 256, cache: str | None = None,
+                 split: str = "train"):
         from d4rt.data.synthetic import SyntheticConfig, split_seeds
 
         cfg = dict(config or {})
         if "textures" in cfg:
             cfg["textures"] = tuple(cfg["textures"])
         self.config = SyntheticConfig(**cfg)
-        self.seeds = split_seeds("train")
+        self.seeds = split_seeds(split)
         if not 1 <= pool <= len(self.seeds):
             raise ValueError(f"synthetic pool must be in [1, {len(self.seeds)}], got {pool}")
         self.size = pool
@@ -76,6 +78,12 @@ class SyntheticSource:
             os.replace(tmp, path)
         return clip
 
+    def __len__(self) -> int:
+        return self.size
+
+    def clip_at(self, j: int):
+        return self._get(j)
+
     def clip(self, rng: np.random.Generator):
         return self._get(int(rng.integers(self.size)))
 
@@ -91,6 +99,12 @@ class ClipsSource:
             raise FileNotFoundError(f"no Clip .npz files in {root}")
         self._get = lru_cache(maxsize=cache)(lambda j: Clip.load(self.paths[j]))
 
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def clip_at(self, j: int):
+        return self._get(j)
+
     def clip(self, rng: np.random.Generator):
         return self._get(int(rng.integers(len(self.paths))))
 
@@ -100,6 +114,27 @@ def build_source(spec: dict):
     kind = spec.pop("kind")
     spec.pop("weight", None)
     return SyntheticSource(**spec) if kind == "synthetic" else ClipsSource(**spec)
+
+
+def make_example(clip, config, rng: np.random.Generator, gen: torch.Generator, augment: bool):
+    """One training example of ``clip``: a view (augmented when ``augment``) and its queries.
+    Returns (video (Tv,h,w,3) float [0,1], Queries (M,), Supervision (M,))."""
+    view = sample_view(clip.num_frames, (clip.height, clip.width), config.view_frames,
+                       config.view_size, config.augment_config, rng, train=augment)
+    video = view.render(clip.video)
+    if augment:
+        video = photometric(video, config.augment_config, rng)
+    sampler = sample_synthetic if hasattr(clip, "targets") else sample_tracks
+    queries, sup = sampler(clip, view, config.queries, gen)
+    return video, queries, sup
+
+
+def collate(items: list) -> tuple:
+    """[(video, Queries, Supervision)] -> the batched triple."""
+    video = torch.stack([v for v, _, _ in items])
+    queries = Queries(*(torch.stack([getattr(q, n) for _, q, _ in items])
+                        for n in ("uv", "t_src", "t_tgt", "t_cam")))
+    return video, queries, Supervision.stack([s for _, _, s in items])
 
 
 class TrainStream:
@@ -118,21 +153,37 @@ class TrainStream:
         rng = np.random.default_rng([cfg.seed, step, index])
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         source = self.sources[int(rng.choice(len(self.sources), p=self.weights))]
-        clip = source.clip(rng)
-        view = sample_view(clip.num_frames, (clip.height, clip.width), cfg.view_frames, cfg.view_size,
-                           cfg.augment_config, rng, train=cfg.augment)
-        video = view.render(clip.video)
-        if cfg.augment:
-            video = photometric(video, cfg.augment_config, rng)
-        sampler = sample_synthetic if hasattr(clip, "targets") else sample_tracks
-        queries, sup = sampler(clip, view, cfg.queries, gen)
-        return video, queries, sup
+        return make_example(source.clip(rng), cfg, rng, gen, cfg.augment)
 
     def batch(self, step: int, rank: int = 0, world_size: int = 1):
         """This process's share of global step ``step``."""
         per_rank = self.config.batch_size // world_size
-        items = [self.sample(step, i) for i in range(rank * per_rank, (rank + 1) * per_rank)]
-        video = torch.stack([v for v, _, _ in items])
-        queries = Queries(*(torch.stack([getattr(q, n) for _, q, _ in items])
-                            for n in ("uv", "t_src", "t_tgt", "t_cam")))
-        return video, queries, Supervision.stack([s for _, _, s in items])
+        return collate([self.sample(step, i) for i in range(rank * per_rank, (rank + 1) * per_rank)])
+
+
+def validation_spec(config) -> dict:
+    """The held-out source of ``config.validation``: its ``data`` entry, or else the first
+    synthetic training source switched to the ``val`` split."""
+    val = config.validation
+    if "data" in val:
+        return val["data"]
+    synthetic = [s for s in config.data if s["kind"] == "synthetic"]
+    if not synthetic:
+        raise ValueError("TrainConfig.validation needs a 'data' source when no training "
+                         "source is synthetic")
+    spec = {k: v for k, v in synthetic[0].items() if k != "weight"}
+    return {**spec, "split": "val", "pool": val["clips"]}
+
+
+class ValidationSet:
+    """``config.validation["clips"]`` held-out examples, fixed for the whole run: the first
+    clips of :func:`validation_spec`, unaugmented views, queries from a fixed seed."""
+
+    def __init__(self, config):
+        source = build_source(validation_spec(config))
+        count = min(config.validation["clips"], len(source))
+        self.examples = []
+        for j in range(count):
+            rng = np.random.default_rng([config.seed, 1, j])
+            gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+            self.examples.append(collate([make_example(source.clip_at(j), config, rng, gen, False)]))

@@ -19,7 +19,7 @@ import torch.distributed as dist
 from tqdm.auto import tqdm
 
 from d4rt.train.config import TrainConfig
-from d4rt.train.data import TrainStream
+from d4rt.train.data import TrainStream, ValidationSet
 from d4rt.train.losses import d4rt_loss
 
 CHECKPOINT = "checkpoint.pt"
@@ -116,6 +116,7 @@ class Trainer:
             raise ValueError(f"view_frames {config.view_frames} must be at most the model's {clip} frames "
                              f"and a multiple of its tubelet length {step}")
         self.stream = TrainStream(config)
+        self.validation = ValidationSet(config) if config.validation else None
         self.step, self.skipped = 0, 0
         self._wrap()
         self.optimizer = torch.optim.AdamW(parameter_groups(self.module, config.weight_decay),
@@ -246,6 +247,22 @@ class Trainer:
                 "clips_per_s": clips / elapsed, "queries_per_s": clips * len(queries) / elapsed,
                 "data_s": t1 - t0, "step_s": elapsed}
 
+    @torch.no_grad()
+    def validate(self) -> dict:
+        """Loss terms on the validation set, each the mean over its clips (every rank
+        computes the same; FSDP needs them all)."""
+        self.model.eval()
+        amp = torch.autocast(self.device.type, dtype=torch.bfloat16) if self.config.bf16 else nullcontext()
+        sums: dict[str, float] = {}
+        for video, queries, sup in self.validation.examples:
+            with amp:
+                pred = self.model(video.to(self.device), queries.to(self.device))
+            _, terms = d4rt_loss(pred, sup.to(self.device))
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+        count = len(self.validation.examples)
+        return {"step": self.step, **{f"val_loss_{k}": v / count for k, v in sums.items()}}
+
     def fit(self, progress: bool = True) -> Path:
         """Train to config.steps; returns the folder of the final pretrained model."""
         cfg = self.config
@@ -260,6 +277,14 @@ class Trainer:
                     bar.set_postfix(loss=f"{metrics['loss_total']:.4f}", lr=f"{metrics['lr']:.2e}")
                     if log:
                         log.write(json.dumps(metrics) + "\n")
+                        log.flush()
+                if self.validation and (self.step % cfg.validation["every"] == 0
+                                        or self.step == cfg.steps):
+                    val = self.validate()
+                    bar.set_postfix(loss=f"{metrics['loss_total']:.4f}",
+                                    val=f"{val['val_loss_total']:.4f}")
+                    if log:
+                        log.write(json.dumps(val) + "\n")
                         log.flush()
                 if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                     self.save_checkpoint()
