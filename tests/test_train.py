@@ -218,8 +218,11 @@ def test_validation_is_held_out_fixed_and_logged(tmp_path):
         view = sample_view(clip.num_frames, (32, 32), 8, (32, 32), cfg.augment_config,
                            np.random.default_rng(0), train=False)
         assert torch.equal(video[0], view.render(clip.video))
-    again = ValidationSet(cfg)
-    assert all(torch.equal(a[1].uv, b[1].uv) for a, b in zip(val.examples, again.examples))
+    given = {"kind": "synthetic", "config": SMALL_DATA[0]["config"]}  # no split named: val
+    again = ValidationSet(TrainConfig(**small_config(tmp_path / "val", validation={
+        "every": 2, "clips": 2, "data": given})))
+    assert all(torch.equal(a[0], b[0]) and torch.equal(a[1].uv, b[1].uv)
+               for a, b in zip(val.examples, again.examples))
 
     trainer = Trainer(cfg)
     trainer.fit(progress=False)

@@ -163,16 +163,19 @@ class TrainStream:
 
 def validation_spec(config) -> dict:
     """The held-out source of ``config.validation``: its ``data`` entry, or else the first
-    synthetic training source switched to the ``val`` split."""
+    synthetic training source; a synthetic one reads the ``val`` split unless it names one."""
     val = config.validation
     if "data" in val:
-        return val["data"]
-    synthetic = [s for s in config.data if s["kind"] == "synthetic"]
-    if not synthetic:
-        raise ValueError("TrainConfig.validation needs a 'data' source when no training "
-                         "source is synthetic")
-    spec = {k: v for k, v in synthetic[0].items() if k != "weight"}
-    return {**spec, "split": "val", "pool": val["clips"]}
+        spec = dict(val["data"])
+    else:
+        synthetic = [s for s in config.data if s["kind"] == "synthetic"]
+        if not synthetic:
+            raise ValueError("TrainConfig.validation needs a 'data' source when no training "
+                             "source is synthetic")
+        spec = {k: v for k, v in synthetic[0].items() if k != "weight"}
+    if spec["kind"] == "synthetic":
+        spec = {"split": "val", **spec, "pool": val["clips"]}
+    return spec
 
 
 class ValidationSet:
