@@ -35,7 +35,17 @@ def _single_threaded(fn, *args):
         torch.set_num_threads(threads)
 
 
-class SyntheticSource:
+class _IndexedSource:
+    """A source of ``len(self)`` clips, ``self._get(j)`` the j-th (cached by the subclass)."""
+
+    def clip_at(self, j: int):
+        return self._get(j)
+
+    def clip(self, rng: np.random.Generator):
+        return self._get(int(rng.integers(len(self))))
+
+
+class SyntheticSource(_IndexedSource):
     """A pool of ``pool`` synthetic clips of one split (``train`` unless told), generated on
     first use.
 
@@ -81,14 +91,8 @@ class SyntheticSource:
     def __len__(self) -> int:
         return self.size
 
-    def clip_at(self, j: int):
-        return self._get(j)
 
-    def clip(self, rng: np.random.Generator):
-        return self._get(int(rng.integers(self.size)))
-
-
-class ClipsSource:
+class ClipsSource(_IndexedSource):
     """Clips saved as ``.npz`` (d4rt.data.Clip.save) in a folder, with trajectories."""
 
     def __init__(self, root: str, cache: int = 64):
@@ -101,12 +105,6 @@ class ClipsSource:
 
     def __len__(self) -> int:
         return len(self.paths)
-
-    def clip_at(self, j: int):
-        return self._get(j)
-
-    def clip(self, rng: np.random.Generator):
-        return self._get(int(rng.integers(len(self.paths))))
 
 
 def build_source(spec: dict):

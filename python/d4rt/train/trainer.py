@@ -215,6 +215,12 @@ class Trainer:
             log.write_text("".join(line + "\n" for line in kept))
 
     # ---- loop --------------------------------------------------------------------------
+    def _autocast(self):
+        """bf16 autocast for the network when ``config.bf16``."""
+        if self.config.bf16:
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return nullcontext()
+
     def train_step(self) -> dict:
         cfg = self.config
         t0 = time.perf_counter()
@@ -223,8 +229,7 @@ class Trainer:
         video, queries, sup = video.to(self.device), queries.to(self.device), sup.to(self.device)
         t1 = time.perf_counter()
         self.model.train()
-        amp = torch.autocast(self.device.type, dtype=torch.bfloat16) if cfg.bf16 else nullcontext()
-        with amp:
+        with self._autocast():
             pred = self.model(video, queries)
         loss, terms = d4rt_loss(pred, sup)
         self.optimizer.zero_grad(set_to_none=True)
@@ -252,10 +257,9 @@ class Trainer:
         """Loss terms on the validation set, each the mean over its clips (every rank
         computes the same; FSDP needs them all)."""
         self.model.eval()
-        amp = torch.autocast(self.device.type, dtype=torch.bfloat16) if self.config.bf16 else nullcontext()
         sums: dict[str, float] = {}
         for video, queries, sup in self.validation.examples:
-            with amp:
+            with self._autocast():
                 pred = self.model(video.to(self.device), queries.to(self.device))
             _, terms = d4rt_loss(pred, sup.to(self.device))
             for k, v in terms.items():
