@@ -21,14 +21,13 @@ from d4rt.train.trainer import build_model, parameter_groups
 
 
 def steps_per_second(model, batch, bf16: bool, steps: int) -> float:
-    video, queries, sup = batch
     optimizer = torch.optim.AdamW(parameter_groups(model, 0.03), lr=1e-4)
     amp = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext()
 
     def step():
         with amp:
-            pred = model(video, queries)
-        loss, _ = d4rt_loss(pred, sup)
+            pred = model(batch.video, batch.queries, batch.aspect)
+        loss, _ = d4rt_loss(pred, batch.sup)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)

@@ -211,8 +211,10 @@ def test_validation_is_held_out_fixed_and_logged(tmp_path):
     val = ValidationSet(cfg)
     held_out = SyntheticSource(SMALL_DATA[0]["config"], pool=2, split="val")
     assert set(split_seeds("val")).isdisjoint(split_seeds("train"))
-    for j, (video, queries, _) in enumerate(val.examples):
+    for j, example in enumerate(val.examples):
         clip = held_out.clip_at(j)
+        video, queries = example.video, example.queries
+        assert example.aspect.tolist() == [1.0]  # the full 32×32 frame
         assert video.shape == (1, 8, 32, 32, 3) and queries.uv.shape == (1, 64, 2)
         # an unaugmented view: a centred, evenly strided window of the held-out clip
         view = sample_view(clip.num_frames, (32, 32), 8, (32, 32), cfg.augment_config,
@@ -221,7 +223,7 @@ def test_validation_is_held_out_fixed_and_logged(tmp_path):
     given = {"kind": "synthetic", "config": SMALL_DATA[0]["config"]}  # no split named: val
     again = ValidationSet(TrainConfig(**small_config(tmp_path / "val", validation={
         "every": 2, "clips": 2, "data": given})))
-    assert all(torch.equal(a[0], b[0]) and torch.equal(a[1].uv, b[1].uv)
+    assert all(torch.equal(a.video, b.video) and torch.equal(a.queries.uv, b.queries.uv)
                for a, b in zip(val.examples, again.examples))
 
     trainer = Trainer(cfg)

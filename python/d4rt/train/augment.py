@@ -55,6 +55,13 @@ class View:
         return torch.stack([(uv[..., 0] * width - box[..., 0]) / box[..., 2],
                             (uv[..., 1] * height - box[..., 1]) / box[..., 3]], -1)
 
+    @property
+    def aspect_ratio(self) -> float:
+        """W/H of what the view shows, in clip pixels: the crop box's aspect (geometric mean
+        over frames for a zoom-in), not the view's resized h×w. This is the model's aspect
+        input, so that the focal lengths of a resized crop stay recoverable."""
+        return float(np.exp(np.mean(np.log(self.boxes[:, 2] / self.boxes[:, 3]))))
+
     def view_intrinsics(self, intrinsics: np.ndarray) -> np.ndarray:
         """(Tv,3,3) pixel intrinsics of the view from the clip's (T,3,3)."""
         k = np.array(intrinsics[self.frames], dtype=np.float64)

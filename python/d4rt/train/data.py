@@ -11,7 +11,7 @@ import hashlib
 import json
 import os
 import pickle
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -114,9 +114,25 @@ def build_source(spec: dict):
     return SyntheticSource(**spec) if kind == "synthetic" else ClipsSource(**spec)
 
 
+@dataclass
+class Batch:
+    """video (B,Tv,h,w,3) float [0,1]; aspect (B,) W/H of each view's crop in source pixels
+    (the model's aspect input); queries Queries (B,M); sup Supervision (B,M)."""
+
+    video: torch.Tensor
+    aspect: torch.Tensor
+    queries: Queries
+    sup: Supervision
+
+    def to(self, device) -> Batch:
+        return Batch(self.video.to(device), self.aspect.to(device), self.queries.to(device),
+                     self.sup.to(device))
+
+
 def make_example(clip, config, rng: np.random.Generator, gen: torch.Generator, augment: bool):
     """One training example of ``clip``: a view (augmented when ``augment``) and its queries.
-    Returns (video (Tv,h,w,3) float [0,1], Queries (M,), Supervision (M,))."""
+    Returns (video (Tv,h,w,3) float [0,1], aspect W/H of the crop, Queries (M,),
+    Supervision (M,))."""
     view = sample_view(clip.num_frames, (clip.height, clip.width), config.view_frames,
                        config.view_size, config.augment_config, rng, train=augment)
     video = view.render(clip.video)
@@ -124,19 +140,20 @@ def make_example(clip, config, rng: np.random.Generator, gen: torch.Generator, a
         video = photometric(video, config.augment_config, rng)
     sampler = sample_synthetic if hasattr(clip, "targets") else sample_tracks
     queries, sup = sampler(clip, view, config.queries, gen)
-    return video, queries, sup
+    return video, view.aspect_ratio, queries, sup
 
 
-def collate(items: list) -> tuple:
-    """[(video, Queries, Supervision)] -> the batched triple."""
-    video = torch.stack([v for v, _, _ in items])
-    queries = Queries(*(torch.stack([getattr(q, n) for _, q, _ in items])
+def collate(items: list) -> Batch:
+    """[(video, aspect, Queries, Supervision)] -> one Batch."""
+    video = torch.stack([v for v, _, _, _ in items])
+    aspect = torch.tensor([a for _, a, _, _ in items], dtype=torch.float64)
+    queries = Queries(*(torch.stack([getattr(q, n) for _, _, q, _ in items])
                         for n in ("uv", "t_src", "t_tgt", "t_cam")))
-    return video, queries, Supervision.stack([s for _, _, s in items])
+    return Batch(video, aspect, queries, Supervision.stack([s for _, _, _, s in items]))
 
 
 class TrainStream:
-    """Batches of (video (B,Tv,h,w,3) float [0,1], Queries (B,M), Supervision (B,M))."""
+    """:class:`Batch` es of ``batch_size`` examples, a pure function of (seed, step)."""
 
     def __init__(self, config):
         self.config = config

@@ -225,13 +225,12 @@ class Trainer:
         cfg = self.config
         t0 = time.perf_counter()
         data_step = 0 if cfg.overfit_batch else self.step
-        video, queries, sup = self.stream.batch(data_step, self.rank, self.world_size)
-        video, queries, sup = video.to(self.device), queries.to(self.device), sup.to(self.device)
+        batch = self.stream.batch(data_step, self.rank, self.world_size).to(self.device)
         t1 = time.perf_counter()
         self.model.train()
         with self._autocast():
-            pred = self.model(video, queries)
-        loss, terms = d4rt_loss(pred, sup)
+            pred = self.model(batch.video, batch.queries, batch.aspect)
+        loss, terms = d4rt_loss(pred, batch.sup)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
@@ -246,10 +245,11 @@ class Trainer:
         self.scheduler.step()
         self.step += 1
         elapsed = time.perf_counter() - t0
-        clips = video.shape[0] * self.world_size
+        clips = batch.video.shape[0] * self.world_size
         return {"step": self.step, **{f"loss_{k}": v for k, v in terms.items()},
                 "lr": lr, "grad_norm": float(grad_norm), "skipped_steps": self.skipped,
-                "clips_per_s": clips / elapsed, "queries_per_s": clips * len(queries) / elapsed,
+                "clips_per_s": clips / elapsed,
+                "queries_per_s": clips * len(batch.queries) / elapsed,
                 "data_s": t1 - t0, "step_s": elapsed}
 
     @torch.no_grad()
@@ -258,10 +258,11 @@ class Trainer:
         computes the same; FSDP needs them all)."""
         self.model.eval()
         sums: dict[str, float] = {}
-        for video, queries, sup in self.validation.examples:
+        for example in self.validation.examples:
+            example = example.to(self.device)
             with self._autocast():
-                pred = self.model(video.to(self.device), queries.to(self.device))
-            _, terms = d4rt_loss(pred, sup.to(self.device))
+                pred = self.model(example.video, example.queries, example.aspect)
+            _, terms = d4rt_loss(pred, example.sup)
             for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + float(v)
         count = len(self.validation.examples)
