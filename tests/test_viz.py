@@ -20,8 +20,17 @@ def test_colorize_is_monotone_in_brightness_and_handles_nan():
 def test_draw_tracks_marks_visible_points_only():
     video = np.zeros((2, 20, 30, 3), np.uint8)
     uv = np.array([[[5.5, 5.5], [20.0, 10.0]]])
-    out = draw_tracks(video, uv, np.array([[1.0, 0.0]]), radius=1)
-    assert out[0, 5, 5].any() and not out[1].any()
+    out = np.stack(list(draw_tracks(video, uv, np.array([[1.0, 0.0]]), radius=1)))
+    assert out[0, 5, 5].any()
+    # occluded in frame 1: a faded segment and a hollow ring, dimmer than the visible dot
+    assert out[1].any() and out[1].max() < out[0].max()
+
+
+def test_draw_tracks_draws_at_most_max_tracks():
+    video = np.zeros((1, 40, 40, 3), np.uint8)
+    uv = np.stack(np.meshgrid(np.arange(10) * 4 + 2.0, np.arange(10) * 4 + 2.0), -1).reshape(-1, 1, 2)
+    few = next(draw_tracks(video, uv, np.ones((100, 1)), max_tracks=9, radius=1))
+    assert 9 <= (few.sum(-1) > 0).sum() <= 9 * 9  # all 100 would light >= 100 pixels
 
 
 def test_trajectory_plot_and_png(tmp_path):

@@ -17,6 +17,38 @@ def _size(text: str) -> tuple[int, int]:
     return h, w
 
 
+def _resolution(text: str):
+    """'original' or HEIGHTxWIDTH."""
+    return "original" if text == "original" else _size(text)
+
+
+def _outputs(text: str) -> tuple[str, ...]:
+    from d4rt.pipeline.maps import check_outputs
+
+    try:
+        return check_outputs([n.strip() for n in text.split(",") if n.strip()])
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def add_device_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", default="auto",
+                   help="auto (CUDA when available, else CPU), cpu, cuda or cuda:N (default auto)")
+
+
+def load_model(path: str | None, device: str):
+    """The model of ``--model`` (default: the embedded one) on ``--device``."""
+    from d4rt.device import resolve_device
+
+    if path is None:
+        from d4rt.weights import load_default
+
+        return load_default(device)
+    from d4rt.model import D4RT
+
+    return D4RT.from_pretrained(path, device=resolve_device(device)).eval()
+
+
 def _points(text: str) -> np.ndarray:
     """'t,x,y;t,x,y' or a path to a .npy (N,3) / .csv / .txt file of t,x,y rows."""
     path = Path(text)
@@ -43,7 +75,13 @@ def _positive(text: str) -> int:
 def _add_reconstruct_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("video", help="video file (mp4, ...) or folder of frames")
     p.add_argument("--model", help="checkpoint folder (default: the embedded model)")
-    p.add_argument("--resolution", type=_size, help="output grid HxW of the maps (default: original)")
+    p.add_argument("--resolution", type=_resolution,
+                   help="grid of the maps: HxW, or 'original' for every pixel of the video "
+                        "(default: the video's aspect, long side twice the model's input size)")
+    p.add_argument("--outputs", type=_outputs, default=None,
+                   help="maps to decode, comma-separated from depth,confidence,normals,points "
+                        "(default: depth,confidence,points)")
+    add_device_option(p)
     p.add_argument("--reference", type=int, default=0, help="frame whose camera is the world (default 0)")
     p.add_argument("--chunk-length", type=_positive, help="frames per chunk for long videos (default: the model's)")
     p.add_argument("--overlap", type=_positive, help="frames shared by consecutive chunks (default: chunk/4)")
@@ -64,14 +102,12 @@ def _reconstruct(args, points=None):
     video = as_video(args.video, stride=args.stride, max_frames=args.max_frames)
     if points is not None:
         validate_points_txy(points, *video.shape[:3])
-    model = None
-    if args.model:
-        from d4rt.model import D4RT
-
-        model = D4RT.from_pretrained(args.model).eval()
+    model = load_model(args.model, args.device)
+    options = {"outputs": args.outputs} if args.outputs else {}
     rec = reconstruct(video, model, resolution=args.resolution, reference=args.reference,
                       chunk_length=args.chunk_length, overlap=args.overlap, batch_size=args.batch_size,
-                      autocast=not args.fp32, robust_cameras=args.robust_cameras, progress=not args.quiet)
+                      autocast=False if args.fp32 else None, robust_cameras=args.robust_cameras,
+                      progress=not args.quiet, **options)
     return video, rec
 
 
@@ -95,7 +131,6 @@ def cmd_reconstruct(args) -> int:
 
 def cmd_track(args) -> int:
     from d4rt.io.export import save_tracks
-    from d4rt.io.video import to_uint8
     from d4rt.viz import draw_tracks, write_mp4
 
     if args.points is None and not args.all:
@@ -112,7 +147,7 @@ def cmd_track(args) -> int:
     save_tracks(tracks, out / "tracks.npz")
     if not args.all:  # dense tracks: millions of rows, npz only
         save_tracks(tracks, out / "tracks.csv")
-        write_mp4(out / "tracks.mp4", draw_tracks(to_uint8(video), tracks.uv_px, tracks.visibility))
+        write_mp4(out / "tracks.mp4", draw_tracks(video, tracks.uv_px, tracks.visibility))
     print(f"wrote {len(tracks.queries)} tracks to {out}")
     return 0
 
@@ -144,12 +179,8 @@ def cmd_view(args) -> int:
 def cmd_demo(args) -> int:
     from d4rt.demo import run_demo
 
-    model = None
-    if args.model:
-        from d4rt.model import D4RT
-
-        model = D4RT.from_pretrained(args.model).eval()
-    run_demo(args.output, model=model, clip_index=args.clip, progress=not args.quiet)
+    run_demo(args.output, model=load_model(args.model, args.device), clip_index=args.clip,
+             progress=not args.quiet)
     return 0
 
 
@@ -209,6 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="d4rt_demo", help="output folder (default d4rt_demo)")
     p.add_argument("--model", help="checkpoint folder (default: the embedded model)")
     p.add_argument("--clip", type=int, default=0, help="which clip of the synthetic test split")
+    add_device_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 

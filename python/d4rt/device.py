@@ -31,3 +31,21 @@ def resolve_device(device=None) -> torch.device:
             raise ValueError(f"device {str(device)!r}: this machine has {count} CUDA device(s) "
                              f"(cuda:0..cuda:{count - 1})")
     return device
+
+
+def _cpu_has_fast_bf16() -> bool:
+    """True when the CPU advertises AMX-BF16 or AVX512-BF16 (Linux /proc/cpuinfo)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith("flags")), "").split()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def default_autocast(device: torch.device) -> bool:
+    """Whether bf16 autocast is the fast path on ``device``: CUDA GPUs with bf16 support,
+    CPUs with AMX or AVX512-BF16 (elsewhere bf16 is emulated and slower than fp32)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return _cpu_has_fast_bf16()

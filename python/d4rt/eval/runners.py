@@ -27,6 +27,7 @@ import numpy as np
 
 from d4rt.eval import depth as depth_metrics
 from d4rt.eval import pose as pose_metrics
+from d4rt.eval.intrinsics import focal_metrics
 from d4rt.eval.pointcloud import pointcloud_l1
 from d4rt.eval.tracking3d import (
     average_by_source,
@@ -46,6 +47,11 @@ VISIBILITY_THRESHOLD = 0.5
 """A predicted track point is visible when its visibility probability is > 0.5."""
 
 
+PRIOR_FOCAL = 1.2
+"""The trivial baseline's focal length in units of the long image side (COLMAP's default
+prior for an unknown camera)."""
+
+
 class DatasetNotFoundError(FileNotFoundError):
     """A benchmark's data is missing; the message says how to lay it out."""
 
@@ -59,6 +65,7 @@ class BenchmarkSpec:
     depth_alignments: tuple[str, ...] = ("scale", "scale&shift")
     eval_depth: bool = True
     eval_pose: bool = True
+    eval_intrinsics: bool = True
     eval_tracks: bool = True
     eval_world_tracks: bool = True
     eval_pointcloud: bool = True
@@ -90,6 +97,7 @@ BENCHMARKS: dict[str, BenchmarkSpec] = {
         name="tapvid3d",
         eval_depth=False,
         eval_pose=False,
+        eval_intrinsics=False,
         eval_pointcloud=False,
         tracking_scalings=("median", "per_trajectory", "local_neighborhood"),
         layout="TAPVid-3D .npz files as written by tapnet/tapvid3d's generate_all.sh, one "
@@ -229,6 +237,8 @@ def evaluate_clip(clip, rec, spec: BenchmarkSpec) -> dict[str, Any]:
         out["depth"] = {a: depth_metrics.video_depth_metrics(pred, gt, alignment=a,
                                                              preset=spec.depth_preset)
                         for a in spec.depth_alignments}
+    if spec.eval_intrinsics and _has(clip, "intrinsics"):
+        out["intrinsics"] = focal_metrics(rec.intrinsics, clip.intrinsics)
     if spec.eval_pose and has_world and t >= 2:
         gt_w2c = np.asarray(clip.world_to_cam, dtype=np.float64)
         pred_c2w = np.asarray(rec.cam_to_world, dtype=np.float64)
@@ -278,7 +288,8 @@ def aggregate(per_sequence: Sequence[dict[str, Any]], spec: BenchmarkSpec) -> di
     """Benchmark summary, each part as its protocol averages:
     depth weighted by valid pixels (CUT3R); pose a plain mean over non-degenerate sequences
     (count of degenerate ones reported); AUC over the pooled pairs of all sequences (VGGT
-    pools a category's pairs); camera- and world-frame tracks mean per source then over
+    pools a category's pairs); focal errors a plain mean of the per-sequence medians;
+    camera- and world-frame tracks mean per source then over
     sources (TAPVid-3D; St4RTrack reports each source); point clouds plain mean."""
     summary: dict[str, Any] = {"num_sequences": len(per_sequence)}
     with_depth = [s for s in per_sequence if "depth" in s]
@@ -307,6 +318,9 @@ def aggregate(per_sequence: Sequence[dict[str, Any]], spec: BenchmarkSpec) -> di
         summary["world_tracks"] = average_by_source(
             (s["source"], {k: s["world_tracks"][k] for k in ("apd", "epe", "l1")})
             for s in with_world)
+    rows = [s["intrinsics"] for s in per_sequence if "intrinsics" in s]
+    if rows:
+        summary["intrinsics"] = {k: _mean(r[k] for r in rows) for k in rows[0]}
     rows = [s["pointcloud"] for s in per_sequence if "pointcloud" in s]
     if rows:
         summary["pointcloud"] = {k: _mean(r[k] for r in rows) for k in ("l1", "epe")}
@@ -380,18 +394,19 @@ def _own_queries(clip, points_txy, who: str) -> np.ndarray:
 def static_baseline_reconstruction(clip) -> SimpleNamespace:
     """Trivial baselines in one reconstruction: constant depth (the median ground-truth
     depth; any constant scores the same after alignment), a static camera (identity
-    poses) and points that do not move in the camera frame — each track stays at its
-    ground-truth position of its query frame (the most favourable static guess)."""
+    poses), COLMAP's default focal prior fx = fy = 1.2·max(W, H) with the principal point
+    at the centre, and points that do not move in the camera frame — each track stays at
+    its ground-truth position of its query frame (the most favourable static guess; see
+    :func:`static_tracks` for the one that starts from a model's own points)."""
     t, h, w = np.asarray(clip.video).shape[:3]
     eye = np.tile(np.eye(4), (t, 1, 1))
-    rec = SimpleNamespace(world_to_cam=eye, cam_to_world=eye)
+    prior = np.array([[PRIOR_FOCAL * max(h, w), 0, w / 2], [0, PRIOR_FOCAL * max(h, w), h / 2], [0, 0, 1]])
+    rec = SimpleNamespace(world_to_cam=eye, cam_to_world=eye, intrinsics=np.tile(prior, (t, 1, 1)))
     if _has(clip, "depth"):
         gt = np.asarray(clip.depth, dtype=np.float64)
         rec.depth = np.full_like(gt, float(np.median(gt[np.isfinite(gt) & (gt > 0)])))
         rec.confidence = np.ones_like(rec.depth)
-        if _has(clip, "intrinsics"):
-            rec.intrinsics = np.asarray(clip.intrinsics, dtype=np.float64)
-            rec.points = unproject(rec.depth, rec.intrinsics, eye)
+        rec.points = unproject(rec.depth, rec.intrinsics, eye)
 
     def track(points_txy):
         q = _own_queries(clip, points_txy, "the static baseline")

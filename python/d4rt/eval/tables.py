@@ -5,6 +5,7 @@
 * World-coordinate 3D tracking (St4RTrack protocol): APD_3D (×100) and EPE per source.
 * Video depth, camera pose and point clouds: AbsRel and δ<1.25 under S and SS alignment,
   ATE, RPE-trans, RPE-rot (°), AUC@30, point-cloud L1; δ and AUC ×100.
+* Intrinsics: median relative fx and fy errors (×100) and the fx/fy ratio.
 
 A table is omitted when the run has none of its metrics. "—" marks a missing value.
 """
@@ -90,6 +91,18 @@ def depth_pose_table(runs: Sequence[Mapping[str, Any]]) -> str | None:
     return "**Video depth, camera pose and point clouds**\n\n" + _table(header, rows)
 
 
+def intrinsics_table(runs: Sequence[Mapping[str, Any]]) -> str | None:
+    """Focal accuracy: median relative fx / fy error (×100) and the fx/fy ratio."""
+    runs = [r for r in runs if "intrinsics" in r["summary"]]
+    if not runs:
+        return None
+    header = ["Method", "fx rel. error↓ (%)", "fy rel. error↓ (%)", "fx/fy", "fx/fy (gt)"]
+    rows = [[r["method"], _fmt(k.get("fx_rel_error"), True), _fmt(k.get("fy_rel_error"), True),
+             _fmt(k.get("fx_fy_ratio")), _fmt(k.get("fx_fy_ratio_gt"))]
+            for r in runs for k in [r["summary"]["intrinsics"]]]
+    return "**Intrinsics (median over frames of |f − f*| / f*)**\n\n" + _table(header, rows)
+
+
 def markdown_report(runs: Sequence[Mapping[str, Any]]) -> str:
     """All tables that the runs have numbers for, in paper order, for one benchmark."""
     if not runs:
@@ -102,7 +115,7 @@ def markdown_report(runs: Sequence[Mapping[str, Any]]) -> str:
             if s not in scalings:
                 scalings.append(s)
     tables = [tracking_table(runs, s) for s in scalings]
-    tables += [world_tracking_table(runs), depth_pose_table(runs)]
+    tables += [world_tracking_table(runs), depth_pose_table(runs), intrinsics_table(runs)]
     body = "\n\n".join(t for t in tables if t)
     return f"## Benchmark `{bench}` ({n} sequences)\n\n{body}\n"
 

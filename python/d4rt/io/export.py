@@ -13,8 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from d4rt.io.video import to_uint8
+
 RECONSTRUCTION_ARRAYS = ("depth", "confidence", "normals", "points", "colors", "intrinsics",
                          "world_to_cam", "camera_ok")
+#: arrays a reconstruction may lack (maps not asked for with ``reconstruct(outputs=...)``)
+OPTIONAL_ARRAYS = ("depth", "confidence", "normals", "points")
 
 
 @contextmanager
@@ -31,12 +35,18 @@ def atomic_path(path: str | Path):
             tmp.unlink()
 
 
-def save_reconstruction(rec, path: str | Path) -> Path:
-    """Every array of ``rec`` in one ``.npz`` (plus reference and video size)."""
+def save_reconstruction(rec, path: str | Path, *, depth_dtype: str = "float32") -> Path:
+    """Every array of ``rec`` in one uncompressed ``.npz`` (plus reference and video size);
+    maps ``rec`` lacks are left out. ``depth_dtype="float16"`` halves the depth map
+    (≈ 3 significant digits). Uncompressed: zlib on multi-GB maps would take minutes."""
+    if depth_dtype not in ("float32", "float16"):
+        raise ValueError(f"depth_dtype must be 'float32' or 'float16', got {depth_dtype!r}")
+    arrays = {k: getattr(rec, k) for k in RECONSTRUCTION_ARRAYS if getattr(rec, k) is not None}
+    if "depth" in arrays:
+        arrays["depth"] = arrays["depth"].astype(depth_dtype, copy=False)
     path = Path(path)
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez_compressed(f, **{k: getattr(rec, k) for k in RECONSTRUCTION_ARRAYS},
-                            reference=rec.reference, video_size=np.array(rec.video_size))
+        np.savez(f, **arrays, reference=rec.reference, video_size=np.array(rec.video_size))
     return path
 
 
@@ -48,10 +58,12 @@ def load_reconstruction(path: str | Path):
     if not path.is_file():
         raise FileNotFoundError(f"no reconstruction at {path} (expected a .npz written by d4rt)")
     with np.load(path) as z:
-        missing = [k for k in RECONSTRUCTION_ARRAYS if k not in z]
+        missing = [k for k in RECONSTRUCTION_ARRAYS if k not in z and k not in OPTIONAL_ARRAYS]
         if missing:
             raise ValueError(f"{path} is not a d4rt reconstruction: missing arrays {missing}")
-        arrays = {k: z[k] for k in RECONSTRUCTION_ARRAYS}
+        arrays = {k: z[k] if k in z else None for k in RECONSTRUCTION_ARRAYS}
+        if arrays["depth"] is not None:
+            arrays["depth"] = arrays["depth"].astype(np.float32, copy=False)
         return Reconstruction(**arrays, reference=int(z["reference"]),
                               video_size=tuple(int(v) for v in z["video_size"]))
 
@@ -61,8 +73,12 @@ def confident_points(rec, min_confidence: float | None = None, quantile: float =
     """(P,3) world points, (P,3) uint8 colours and (P,) confidences of the kept pixels.
 
     Pixels below ``min_confidence`` (default: the ``quantile`` of all confidences) are
-    dropped; ``stride`` keeps every stride-th frame.
+    dropped; ``stride`` keeps every stride-th frame. Needs the points and confidence maps.
     """
+    missing = [n for n in ("points", "confidence") if getattr(rec, n) is None]
+    if missing:
+        raise ValueError(f"point exports need the {' and '.join(missing)} map(s): reconstruct "
+                         f"with outputs including {missing}")
     conf = rec.confidence[::stride]
     threshold = np.quantile(conf, quantile) if min_confidence is None else min_confidence
     keep = (conf >= threshold) & np.isfinite(rec.points[::stride]).all(-1)
@@ -127,8 +143,11 @@ def rotation_to_quaternion(r: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0 else -q
 
 
-def write_colmap(directory: str | Path, rec, max_points: int = 200_000, seed: int = 0) -> Path:
-    """COLMAP text model (cameras.txt, images.txt, points3D.txt), one PINHOLE camera per frame.
+def write_colmap(directory: str | Path, rec, video: np.ndarray | None = None,
+                 max_points: int = 200_000, seed: int = 0) -> Path:
+    """COLMAP text model (cameras.txt, images.txt, points3D.txt), one PINHOLE camera per frame,
+    and given ``video`` (T,H,W,3) the frames as ``images/frame_00000.png``…, the names
+    images.txt uses, so COLMAP, nerfstudio or gsplat read the folder as it is.
 
     Poses are world_to_cam (COLMAP's convention as well); at most ``max_points``
     confident world points, sampled with ``seed``. Frames whose camera fit was degenerate
@@ -161,6 +180,12 @@ def write_colmap(directory: str | Path, rec, max_points: int = 200_000, seed: in
            "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"]
     pts += [f"{i + 1} {p[0]:.7g} {p[1]:.7g} {p[2]:.7g} {c[0]} {c[1]} {c[2]} 0"
             for i, (p, c) in enumerate(zip(points, colors))]
+    if video is not None:
+        from PIL import Image
+
+        for t in np.flatnonzero(np.asarray(rec.camera_ok, bool)):
+            with atomic_path(directory / "images" / f"frame_{t:05d}.png") as tmp:
+                Image.fromarray(to_uint8(video[t])).save(tmp, format="PNG", compress_level=1)
     for name, lines in (("cameras.txt", cameras), ("images.txt", images), ("points3D.txt", pts)):
         with atomic_path(directory / name) as tmp:
             tmp.write_text("\n".join(lines) + "\n")

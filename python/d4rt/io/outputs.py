@@ -15,42 +15,55 @@ from d4rt.io.export import (
     write_colmap,
     write_ply,
 )
-from d4rt.io.video import to_uint8
-from d4rt.viz import colorize, draw_tracks, plot_trajectory, write_mp4, write_png
+from d4rt.viz import color_range, colorize, draw_tracks, plot_trajectory, write_mp4, write_png
 
 
-def write_outputs(out: str | Path, rec, video: np.ndarray, tracks=None, fps: float = 10.0) -> dict[str, Path]:
-    """Write reconstruction.npz, points.ply, colmap/, depth PNGs + MP4, trajectory.png and,
-    given tracks, tracks.npz/.csv and tracks.mp4. Returns the written paths by name.
+MARKER = "reconstruction.npz"
 
-    reconstruction.npz is written last: its presence marks a complete output folder.
+
+def write_outputs(out: str | Path, rec, video: np.ndarray, tracks=None, fps: float = 10.0,
+                  depth_dtype: str = "float32") -> dict[str, Path]:
+    """Write reconstruction.npz, points.ply, colmap/ (with images/), depth PNGs + MP4,
+    trajectory.png and, given tracks, tracks.npz/.csv and tracks.mp4; an export whose maps
+    ``rec`` lacks is skipped. Returns the written paths by name.
+
+    reconstruction.npz is written last: its presence marks a complete output folder (an
+    old one is removed first, so a re-run that fails never looks complete).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).unlink(missing_ok=True)
     written = {}
-    points, colors, conf = confident_points(rec)
-    written["ply"] = write_ply(out / "points.ply", points, colors, conf)
-    written["colmap"] = write_colmap(out / "colmap", rec)
-    depth_rgb = colorize(rec.depth)  # one range (2nd-98th percentile of finite depths) for all frames
-    for t, image in enumerate(depth_rgb):
-        write_png(out / "depth" / f"depth_{t:05d}.png", image)
-    written["depth_png"] = out / "depth"
-    written["depth_mp4"] = write_mp4(out / "depth.mp4", depth_rgb, fps=fps)
+    if rec.points is not None and rec.confidence is not None:
+        points, colors, conf = confident_points(rec)
+        written["ply"] = write_ply(out / "points.ply", points, colors, conf)
+        written["colmap"] = write_colmap(out / "colmap", rec, video)
+    if rec.depth is not None:
+        lo, hi = color_range(rec.depth)  # one range for all frames, each coloured on its own
+
+        def depth_frames():
+            for t, depth in enumerate(rec.depth):
+                image = colorize(depth, lo, hi)
+                write_png(out / "depth" / f"depth_{t:05d}.png", image)
+                yield image
+
+        written["depth_mp4"] = write_mp4(out / "depth.mp4", depth_frames(), fps=fps)
+        written["depth_png"] = out / "depth"
     written["trajectory"] = write_png(out / "trajectory.png", plot_trajectory(rec.cam_to_world))
     if tracks is not None:
         written["tracks_npz"] = save_tracks(tracks, out / "tracks.npz")
         written["tracks_csv"] = save_tracks(tracks, out / "tracks.csv")
         written["tracks_mp4"] = write_mp4(out / "tracks.mp4",
-                                          draw_tracks(to_uint8(video), tracks.uv_px, tracks.visibility), fps=fps)
-    written["npz"] = save_reconstruction(rec, out / "reconstruction.npz")
+                                          draw_tracks(video, tracks.uv_px, tracks.visibility), fps=fps)
+    written["npz"] = save_reconstruction(rec, out / MARKER, depth_dtype=depth_dtype)
     return written
 
 
 def read_outputs(out: str | Path):
     """(Reconstruction, Tracks or None) of a folder written by :func:`write_outputs`."""
     out = Path(out)
-    if not (out / "reconstruction.npz").is_file():
+    if not (out / MARKER).is_file():
         raise FileNotFoundError(f"{out} is not a d4rt output folder (no reconstruction.npz); "
                                 f"make one with: d4rt reconstruct VIDEO -o {out}")
     tracks = out / "tracks.npz"
-    return load_reconstruction(out / "reconstruction.npz"), load_tracks(tracks) if tracks.is_file() else None
+    return load_reconstruction(out / MARKER), load_tracks(tracks) if tracks.is_file() else None

@@ -1,8 +1,8 @@
-"""Decoding any number of queries against one encoded scene, with a progress bar."""
+"""Decoding queries against one encoded scene, batch by batch, with a queries/s bar."""
 
 from __future__ import annotations
 
-import math
+from collections.abc import Iterator
 from dataclasses import fields
 
 import numpy as np
@@ -11,8 +11,9 @@ from tqdm.auto import tqdm
 
 from d4rt.types import Prediction, Queries
 
-#: queries per progress step; the model splits each step into memory-bounded batches
-PROGRESS_STEP = 1 << 16
+#: queries per model.decode call: the host holds one such batch of predictions at a time
+#: (the model splits it further into memory-bounded batches of ``batch_size``)
+STREAM_STEP = 1 << 16
 
 
 def encode(model, frames: np.ndarray, autocast: bool = True):
@@ -25,30 +26,36 @@ def encode(model, frames: np.ndarray, autocast: bool = True):
     return model.encode(frames, autocast=autocast)
 
 
-def decode(
-    model,
-    scene,
-    queries: Queries,
-    *,
-    batch_size: int | None = None,
-    autocast: bool = True,
-    progress: bool = True,
-    desc: str = "decoding",
-) -> Prediction:
-    """Decode flat queries (M,); returns a float32 (M,) Prediction on the CPU.
+def query_bar(total: int, desc: str, progress: bool) -> tqdm:
+    """A progress bar counting decoded queries (shows queries/s)."""
+    return tqdm(total=total, desc=desc, unit="q", unit_scale=True, leave=False,
+                disable=not progress or total < STREAM_STEP)
 
-    batch_size: queries per decoder batch (None: the model's memory-bounded default).
-    """
+
+def iter_decode(model, scene, queries: Queries, *, batch_size: int | None = None,
+                autocast: bool = True, bar: tqdm | None = None) -> Iterator[tuple[int, Prediction]]:
+    """Decode flat queries (M,) ``STREAM_STEP`` at a time; yields (start, float32 CPU
+    Prediction of queries[start:start + len]) so callers can write results in place."""
     if queries.t_src.dim() != 1:
         raise ValueError(f"queries must be flat (M,), got batch shape {tuple(queries.shape)}")
-    total = len(queries)
-    if total == 0:
-        raise ValueError("queries is empty: nothing to decode")
-    steps = math.ceil(total / PROGRESS_STEP)
     options = {"autocast": autocast} | ({"batch_size": batch_size} if batch_size else {})
-    parts = []
     with torch.inference_mode():
-        for i in tqdm(range(steps), desc=desc, disable=not progress or steps < 2, leave=False):
-            pred = model.decode(scene, queries[i * PROGRESS_STEP:(i + 1) * PROGRESS_STEP], **options)
-            parts.append(Prediction(**{f.name: getattr(pred, f.name).float().cpu() for f in fields(Prediction)}))
+        for start in range(0, len(queries), STREAM_STEP):
+            part = queries[start:start + STREAM_STEP]
+            pred = model.decode(scene, part, **options)
+            yield start, Prediction(**{f.name: getattr(pred, f.name).float().cpu()
+                                       for f in fields(Prediction)})
+            if bar is not None:
+                bar.update(len(part))
+
+
+def decode(model, scene, queries: Queries, *, batch_size: int | None = None,
+           autocast: bool = True, progress: bool = True, desc: str = "decoding") -> Prediction:
+    """Decode flat queries (M,) into one float32 (M,) Prediction on the CPU (for the small
+    query sets of cameras and tracks; maps stream through :func:`iter_decode`)."""
+    if len(queries) == 0:
+        raise ValueError("queries is empty: nothing to decode")
+    with query_bar(len(queries), desc, progress) as bar:
+        parts = [p for _, p in iter_decode(model, scene, queries, batch_size=batch_size,
+                                           autocast=autocast, bar=bar)]
     return parts[0] if len(parts) == 1 else Prediction.cat(parts)

@@ -1,25 +1,28 @@
 """Long videos (paper appendix B): overlapping chunks aligned by Sim(3).
 
 Each chunk is reconstructed on its own with its first frame as world. Consecutive chunks
-are aligned on the world points of their shared frames (same pixels, the most confident
-``keep_ratio`` of them, Rust ``align_chunks``), the pairwise Sim(3)s are chained into chunk
-0's frame, and the world is finally moved to the camera of the reference frame. Only one
-chunk's scene is held in memory at a time; a frame belongs to the first chunk holding it.
+are aligned on the points of their shared frames (a coarse grid of the same pixels, the
+most confident ``keep_ratio`` of them, Rust ``align_chunks``), the pairwise Sim(3)s are
+chained into chunk 0's frame, and the world is finally moved to the camera of the
+reference frame. Only one chunk's scene is held in memory at a time; a frame belongs to
+the first chunk holding it.
 """
 
 from __future__ import annotations
 
+import time
 import warnings
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from d4rt import geometry
 from d4rt.pipeline.cameras import estimate_cameras, invert_rigid
-from d4rt.pipeline.decoding import encode
-from d4rt.pipeline.maps import decode_maps, sample_colors
+from d4rt.pipeline.decoding import decode, encode, query_bar
+from d4rt.pipeline.maps import FrameMaps, count_map_queries, decode_maps, sample_colors
 from d4rt.pipeline.tracking import SceneTracker
+from d4rt.queries import frame_queries, grid_uv
+from d4rt.types import Queries
 
 
 def plan_chunks(num_frames: int, length: int, overlap: int) -> list[tuple[int, int]]:
@@ -35,70 +38,83 @@ def plan_chunks(num_frames: int, length: int, overlap: int) -> list[tuple[int, i
     return [(s, s + length) for s in starts]
 
 
-def reconstruct_chunked(frames, model, *, size, reference, chunk_length, overlap, keep_ratio,
-                        camera_grid, robust_cameras, decode_options):
-    """Chunked reconstruction of ``frames`` (T,H,W,3) with validated chunk_length/overlap;
-    see the module docstring."""
-    from d4rt.pipeline.reconstruct import Reconstruction
+#: grid of the points each overlap frame contributes to a chunk alignment
+ALIGN_GRID = (32, 32)
+
+
+def reconstruct_chunked(frames, model, *, grid, outputs, reference, chunk_length, overlap,
+                        keep_ratio, camera_grid, robust_cameras, decode_options):
+    """Chunked reconstruction of ``frames`` (T,H,W,3) with validated options; see the module
+    docstring. Each chunk's maps are written into the final arrays as soon as its chained
+    Sim(3) is known; overlap frames are decoded on the coarse ALIGN_GRID only in the later
+    chunk (their maps come from the earlier one)."""
+    from d4rt.pipeline.reconstruct import Reconstruction, announce_maps
 
     num_frames, height, width, _ = frames.shape
     chunks = plan_chunks(num_frames, chunk_length, overlap)
-    per_chunk, pairwise = [], []
-    for k, (a, b) in enumerate(tqdm(chunks, desc="chunks", disable=not decode_options["progress"])):
+    progress = decode_options["progress"]
+    maps = FrameMaps.allocate(num_frames, grid, outputs)
+    intrinsics = np.zeros((num_frames, 3, 3))
+    cam_to_world = np.zeros((num_frames, 4, 4))
+    ok = np.zeros(num_frames, bool)
+    pairwise, aligned, handover = [], True, None
+    total = count_map_queries(num_frames, grid, outputs)
+    bar = None
+    for k, (a, b) in enumerate(chunks):
         scene = encode(model, frames[a:b], autocast=decode_options["autocast"])
+        started = time.perf_counter()
         cams = estimate_cameras(model, scene, reference=0, grid=camera_grid,
                                 robust=robust_cameras, **decode_options)
-        maps = decode_maps(model, scene, size, reference=0, decode_options=decode_options)
-        del scene
+        if bar is None:
+            rate = 2 * (b - a) * camera_grid[0] * camera_grid[1] / (time.perf_counter() - started)
+            announce_maps(num_frames, grid, outputs, total, rate, progress)
+            bar = query_bar(total, f"maps ({len(chunks)} chunks)", progress)
         if k > 0:
-            pa, pb = chunks[k - 1]
-            prev = per_chunk[-1][1]
-            shared_prev, shared_here = slice(a - pa, pb - pa), slice(0, pb - a)
-            fit = geometry.align_chunks(
-                prev.points[shared_prev].reshape(-1, 3), maps.points[shared_here].reshape(-1, 3),
-                prev.confidence[shared_prev].reshape(-1), maps.confidence[shared_here].reshape(-1),
-                keep_ratio=keep_ratio)
+            here = _alignment_points(model, scene, range(handover[2] - a), decode_options)
+            fit = geometry.align_chunks(handover[0], here[0], handover[1], here[1],
+                                        keep_ratio=keep_ratio)
             if not bool(np.asarray(fit.ok)):
                 warnings.warn(f"chunk {k} could not be aligned to chunk {k - 1} (degenerate overlap); "
                               f"the cameras of chunks >= {k} are flagged", stacklevel=2)
             pairwise.append(fit)
-        per_chunk.append((cams, maps))
-
-    chained = _chain(pairwise)
-    aligned = np.cumprod([True] + [bool(np.asarray(f.ok)) for f in pairwise]).astype(bool)
-    owner = np.zeros(num_frames, dtype=int)
-    for k, (a, b) in reversed(list(enumerate(chunks))):
-        owner[a:b] = k
-    h, w = size
-    depth = np.zeros((num_frames, h, w), np.float32)
-    confidence = np.zeros_like(depth)
-    normals = np.zeros((num_frames, h, w, 3), np.float32)
-    points = np.zeros_like(normals)
-    intrinsics = np.zeros((num_frames, 3, 3))
-    cam_to_world = np.zeros((num_frames, 4, 4))
-    ok = np.zeros(num_frames, bool)
-    for k, ((a, _), (cams, maps)) in enumerate(zip(chunks, per_chunk)):
-        s, r, t = chained[k]
-        mine = np.flatnonzero(owner == k)
-        local = mine - a
-        depth[mine] = s * maps.depth[local]
-        confidence[mine] = maps.confidence[local]
-        normals[mine] = maps.normals[local]
-        points[mine] = geometry.apply_sim3(s, r, t, maps.points[local])
-        intrinsics[mine] = cams.intrinsics[local]
-        cam_to_world[mine] = geometry.apply_sim3_to_poses(s, r, t, cams.cam_to_world[local])
-        ok[mine] = cams.ok[local] & aligned[k]
+            aligned = aligned and bool(np.asarray(fit.ok))
+        sim3 = _chain(pairwise)[-1]
+        first = a if k == 0 else chunks[k - 1][1]  # frames before it belong to chunk k - 1
+        mine = np.arange(first, b)
+        decode_maps(model, scene, maps, frames=mine - a, rows=mine, reference=0,
+                    decode_options=decode_options, sim3=sim3, bar=bar)
+        intrinsics[mine] = cams.intrinsics[mine - a]
+        cam_to_world[mine] = geometry.apply_sim3_to_poses(*sim3, cams.cam_to_world[mine - a])
+        ok[mine] = cams.ok[mine - a] & aligned
+        if k + 1 < len(chunks):
+            shared = range(chunks[k + 1][0] - a, b - a)
+            handover = (*_alignment_points(model, scene, shared, decode_options), b)
+        del scene
+    bar.close()
 
     to_reference = invert_rigid(cam_to_world[reference])
-    points = (points @ to_reference[:3, :3].T + to_reference[:3, 3]).astype(np.float32)
+    if maps.points is not None:
+        r, t = to_reference[:3, :3].astype(np.float32), to_reference[:3, 3].astype(np.float32)
+        for row in maps.points:  # in place, one frame at a time
+            row[...] = row @ r.T + t
     cam_to_world = to_reference @ cam_to_world
-    tracker = ChunkedTracker(model, frames, chunks, chained, to_reference, decode_options)
+    tracker = ChunkedTracker(model, frames, chunks, _chain(pairwise), to_reference, decode_options)
     return Reconstruction(
-        depth=depth, confidence=confidence, normals=normals, points=points,
-        colors=sample_colors(frames, size), intrinsics=intrinsics,
+        depth=maps.depth, confidence=maps.confidence, normals=maps.normals, points=maps.points,
+        colors=sample_colors(frames, grid), intrinsics=intrinsics,
         world_to_cam=invert_rigid(cam_to_world), camera_ok=ok, reference=reference,
         video_size=(height, width), tracker=tracker,
     )
+
+
+def _alignment_points(model, scene, frames, decode_options) -> tuple[np.ndarray, np.ndarray]:
+    """(M,3) points of the ALIGN_GRID pixels of scene frames ``frames`` in the scene's first
+    camera, and their (M,) confidences."""
+    uv = grid_uv(*ALIGN_GRID)
+    queries = Queries.cat([frame_queries(uv, t, t_cam=0) for t in frames])
+    pred = decode(model, scene, queries, batch_size=decode_options["batch_size"],
+                  autocast=decode_options["autocast"], progress=False)
+    return pred.points.numpy(), pred.confidence.numpy()
 
 
 def _chain(pairwise) -> list[tuple[float, np.ndarray, np.ndarray]]:

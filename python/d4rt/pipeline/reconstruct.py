@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import sys
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from d4rt.device import default_autocast, resolve_device
 from d4rt.io.video import as_video
 from d4rt.pipeline.cameras import estimate_cameras, invert_rigid
-from d4rt.pipeline.decoding import encode
-from d4rt.pipeline.maps import decode_maps, sample_colors
+from d4rt.pipeline.decoding import encode, query_bar
+from d4rt.pipeline.maps import (
+    DEFAULT_OUTPUTS,
+    FrameMaps,
+    check_outputs,
+    count_map_queries,
+    decode_maps,
+    map_grid,
+    sample_colors,
+)
 from d4rt.pipeline.tracking import DenseTracks, SceneTracker, Tracks, track_all_pixels, track_points
 
 
@@ -18,15 +29,16 @@ class Reconstruction:
     """A video's 4D reconstruction. T frames of the original H×W video, maps on an h×w grid.
 
     depth, confidence (T,h,w); normals (T,h,w,3) in each frame's camera; points (T,h,w,3)
-    in the world (= camera of frame ``reference``); colors (T,h,w,3) uint8; intrinsics
-    (T,3,3) pixels of the original frame; world_to_cam (T,4,4); camera_ok (T,) False where
-    a camera fit was degenerate. Units are the model's (scale-ambiguous, consistent).
+    in the world (= camera of frame ``reference``); colors (T,h,w,3) uint8 — a map not
+    asked for (``reconstruct(outputs=...)``) is None; intrinsics (T,3,3) pixels of the
+    original frame; world_to_cam (T,4,4); camera_ok (T,) False where a camera fit was
+    degenerate. Units are the model's (scale-ambiguous, consistent).
     """
 
-    depth: np.ndarray
-    confidence: np.ndarray
-    normals: np.ndarray
-    points: np.ndarray
+    depth: np.ndarray | None
+    confidence: np.ndarray | None
+    normals: np.ndarray | None
+    points: np.ndarray | None
     colors: np.ndarray
     intrinsics: np.ndarray
     world_to_cam: np.ndarray
@@ -37,7 +49,12 @@ class Reconstruction:
 
     @property
     def num_frames(self) -> int:
-        return self.depth.shape[0]
+        return self.intrinsics.shape[0]
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        """(h, w) of the maps."""
+        return self.colors.shape[1:3]
 
     @property
     def cam_to_world(self) -> np.ndarray:
@@ -56,7 +73,7 @@ class Reconstruction:
         """Dense tracks of every pixel of a (T, h, w) grid (default: the map grid), Algorithm 1;
         see :func:`d4rt.pipeline.tracking.track_all_pixels` for the options."""
         self._need_tracker()
-        grid = tuple(resolution) if resolution is not None else self.depth.shape[1:3]
+        grid = tuple(resolution) if resolution is not None else self.grid
         return track_all_pixels(self.tracker, _check_size(grid, "resolution"),
                                 tracks_per_batch=tracks_per_batch,
                                 visibility_threshold=visibility_threshold, order=order,
@@ -89,11 +106,35 @@ def _check_size(size, name: str) -> tuple[int, int]:
     return int(size[0]), int(size[1])
 
 
+def prepare_model(model, device, autocast):
+    """(model on its device, autocast flag): the embedded default when ``model`` is None;
+    ``device`` None keeps a given model where it is (the default model: CUDA if available);
+    ``autocast`` None picks bf16 where the device runs it fast (d4rt.device.default_autocast)."""
+    if model is None:
+        from d4rt.weights import load_default
+
+        model = load_default(resolve_device(device))
+    elif device is not None and hasattr(model, "to"):
+        model = model.to(resolve_device(device))
+    where = getattr(model, "device", None)
+    if autocast is None:
+        autocast = default_autocast(where) if where is not None else True
+    return model, bool(autocast)
+
+
+def log(message: str, progress: bool) -> None:
+    """A status line on stderr (when progress is shown)."""
+    if progress:
+        print(message, file=sys.stderr, flush=True)
+
+
 def reconstruct(
     video,
     model=None,
     *,
-    resolution: tuple[int, int] | None = None,
+    resolution=None,
+    outputs=DEFAULT_OUTPUTS,
+    device=None,
     reference: int = 0,
     camera_grid: tuple[int, int] = (16, 16),
     robust_cameras: bool = False,
@@ -101,52 +142,70 @@ def reconstruct(
     overlap: int | None = None,
     keep_ratio: float = 0.85,
     batch_size: int | None = None,
-    autocast: bool = True,
+    autocast: bool | None = None,
     progress: bool = True,
     stride: int = 1,
     max_frames: int | None = None,
 ) -> Reconstruction:
-    """Reconstruct a video: cameras, depth, world points, and a handle for tracking.
+    """Reconstruct a video: cameras, maps, and a handle for tracking.
 
     video: path (video file or folder of frames) or (T,H,W,3) array/tensor, uint8 or float
     in [0,1]. model: a D4RT (or anything with encode/decode); None loads the embedded
-    default checkpoint. resolution: (h, w) output grid of the maps (default: original).
+    default checkpoint. resolution: grid of the maps — None (default) keeps the video's
+    aspect with a long side of twice the model's input size (never above the video's);
+    "original" decodes every original pixel (the paper's high-resolution mode); or (h, w).
+    outputs: the maps to decode, from ("depth", "confidence", "normals", "points")
+    (default: all but normals, what the exports need). device: "auto", "cpu", "cuda",
+    "cuda:N" (None: a given model's own device, else auto); outputs come back as host numpy
+    arrays. autocast: bf16 (None: where the device runs it fast; False: fp32).
     reference: frame whose camera is the world. Videos longer than the model's clip (or
     than ``chunk_length``) are cut into chunks overlapping by ``overlap`` frames and
-    aligned by Sim(3) on the ``keep_ratio`` most confident overlap points.
+    aligned by Sim(3) on the ``keep_ratio`` most confident overlap points. Peak memory:
+    the output arrays plus one chunk's scene and one decoded batch.
     """
     frames = as_video(video, stride=stride, max_frames=max_frames)
     num_frames, height, width, _ = frames.shape
     if not (isinstance(reference, (int, np.integer)) and 0 <= reference < num_frames):
         raise ValueError(f"reference must be a frame index in [0, {num_frames - 1}], got {reference!r}")
-    size = _check_size(resolution, "resolution") if resolution is not None else (height, width)
-    if model is None:
-        from d4rt.weights import load_default
-
-        model = load_default()
+    outputs = check_outputs(outputs)
     if batch_size is not None and not (isinstance(batch_size, int) and batch_size >= 1):
         raise ValueError(f"batch_size must be a positive int or None, got {batch_size!r}")
     if not 0 < keep_ratio <= 1:
         raise ValueError(f"keep_ratio must be in (0, 1], got {keep_ratio!r}")
+    model, autocast = prepare_model(model, device, autocast)
+    grid = map_grid((height, width), resolution, getattr(model.config, "image_size", None))
     options = {"batch_size": batch_size, "autocast": autocast, "progress": progress}
     limit, overlap = _chunking(model.config, chunk_length, overlap)
     if num_frames > limit:
         from d4rt.pipeline.longvideo import reconstruct_chunked
 
-        return reconstruct_chunked(frames, model, size=size, reference=reference,
+        return reconstruct_chunked(frames, model, grid=grid, outputs=outputs, reference=reference,
                                    chunk_length=limit, overlap=overlap, keep_ratio=keep_ratio,
                                    camera_grid=camera_grid, robust_cameras=robust_cameras,
                                    decode_options=options)
     scene = encode(model, frames, autocast=autocast)
+    started = time.perf_counter()
     cams = estimate_cameras(model, scene, reference=reference, grid=camera_grid,
                             robust=robust_cameras, num_frames=num_frames, **options)
-    maps = decode_maps(model, scene, size, reference=reference, frames=range(num_frames),
-                       decode_options=options)
+    rate = 2 * num_frames * camera_grid[0] * camera_grid[1] / (time.perf_counter() - started)
+    maps = FrameMaps.allocate(num_frames, grid, outputs)
+    total = count_map_queries(num_frames, grid, outputs)
+    announce_maps(num_frames, grid, outputs, total, rate, progress)
+    with query_bar(total, "maps", progress) as bar:
+        decode_maps(model, scene, maps, frames=range(num_frames), rows=range(num_frames),
+                    reference=reference, decode_options=options, bar=bar)
     return Reconstruction(
         depth=maps.depth, confidence=maps.confidence, normals=maps.normals, points=maps.points,
-        colors=sample_colors(frames, size), intrinsics=cams.intrinsics,
+        colors=sample_colors(frames, grid), intrinsics=cams.intrinsics,
         world_to_cam=cams.world_to_cam, camera_ok=cams.ok, reference=reference,
         video_size=(height, width),
         tracker=SceneTracker(model, scene, reference=reference, decode_options=options,
                              num_frames=num_frames),
     )
+
+
+def announce_maps(num_frames: int, grid, outputs, total: int, rate: float, progress: bool) -> None:
+    """Print the map grid, the query count and the time they should take at ``rate``
+    (queries/s measured on the camera queries)."""
+    log(f"d4rt: maps ({', '.join(outputs)}) of {num_frames} frames on a {grid[0]}x{grid[1]} grid: "
+        f"{total / 1e6:.2f} M queries, about {total / rate:.0f} s at {rate:,.0f} queries/s", progress)

@@ -2,14 +2,28 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw
 
+from d4rt.io.video import to_uint8
+
 # perceptually ordered anchors, dark violet -> blue -> green -> yellow (a viridis-like ramp)
 _ANCHORS = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]],
                     dtype=np.float64)
+
+
+def color_range(values: np.ndarray, samples: int = 1_000_000) -> tuple[float, float]:
+    """The 2nd and 98th percentiles of the finite ``values`` (a strided sample of at most
+    ``samples`` of them), the range :func:`colorize` uses; (0, 1) when none is finite."""
+    flat = np.asarray(values).reshape(-1)[:: max(1, np.asarray(values).size // samples)]
+    flat = flat[np.isfinite(flat)]
+    if flat.size == 0:
+        return 0.0, 1.0
+    lo, hi = np.percentile(flat.astype(np.float64), [2, 98])
+    return float(lo), float(hi)
 
 
 def colorize(values: np.ndarray, vmin: float | None = None, vmax: float | None = None,
@@ -23,8 +37,8 @@ def colorize(values: np.ndarray, vmin: float | None = None, vmax: float | None =
     finite = np.isfinite(values)
     if not finite.any():
         return np.zeros(values.shape + (3,), np.uint8)
-    lo = np.percentile(values[finite], 2) if vmin is None else vmin
-    hi = np.percentile(values[finite], 98) if vmax is None else vmax
+    lo, hi = color_range(values) if vmin is None or vmax is None else (vmin, vmax)
+    lo, hi = (lo if vmin is None else vmin), (hi if vmax is None else vmax)
     x = np.clip((np.where(finite, values, lo) - lo) / max(hi - lo, 1e-12), 0, 1)
     if invert:
         x = 1 - x
@@ -52,29 +66,50 @@ def track_colors(n: int) -> np.ndarray:
     return np.round(255 * (0.25 + 0.75 * rgb)).astype(np.uint8)
 
 
-def draw_tracks(video: np.ndarray, uv_px: np.ndarray, visibility: np.ndarray, *,
-                tail: int = 8, radius: int = 2, threshold: float = 0.5) -> np.ndarray:
-    """(T,H,W,3) uint8 frames with visible track points drawn as dots + tails.
+def pick_tracks(n: int, most: int) -> np.ndarray:
+    """Indices of at most ``most`` of n tracks, evenly spread over their order (a query
+    grid stays a sparser grid)."""
+    if n <= most:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, most).round().astype(int))
 
-    uv_px (N,T,2) continuous pixels (pixel (i, j) has its centre at (i + 0.5, j + 0.5)).
+
+def draw_tracks(video: np.ndarray, uv_px: np.ndarray, visibility: np.ndarray, *,
+                max_tracks: int = 64, tail: int = 24, radius: int = 3,
+                threshold: float = 0.5) -> Iterator[np.ndarray]:
+    """Yield the (H,W,3) uint8 frames of ``video`` with tracks drawn over them, one at a time.
+
+    At most ``max_tracks`` tracks (evenly chosen), each in its own colour, with its path over
+    the last ``tail`` frames: solid where the point is visible (probability > threshold),
+    thin and faded where it is occluded; the current point is a filled dot when visible,
+    a hollow ring when occluded. uv_px (N,T,2) continuous pixels (pixel (i, j) has its
+    centre at (i + 0.5, j + 0.5)); visibility (N,T).
     """
-    uv_px = np.asarray(uv_px) - 0.5  # Pillow draws pixel i centred at i
-    frames = []
-    colors = [tuple(int(c) for c in rgb) for rgb in track_colors(len(uv_px))]
-    visible = visibility > threshold
+    keep = pick_tracks(len(uv_px), max_tracks)
+    uv_px = np.asarray(uv_px, np.float64)[keep] - 0.5  # Pillow draws pixel i centred at i
+    visible = np.asarray(visibility)[keep] > threshold
+    finite = np.isfinite(uv_px).all(-1)
+    colors = track_colors(len(keep)).astype(np.float64)
+    faded = [tuple(int(c) for c in 0.45 * rgb + 0.55 * 128) for rgb in colors]
+    solid = [tuple(int(c) for c in rgb) for rgb in colors]
     for t in range(video.shape[0]):
-        image = Image.fromarray(np.asarray(video[t], np.uint8))
+        image = Image.fromarray(to_uint8(video[t]))
         draw = ImageDraw.Draw(image)
-        for i, color in enumerate(colors):
-            lo = max(0, t - tail)
-            path = [tuple(p) for p, v in zip(uv_px[i, lo:t + 1], visible[i, lo:t + 1]) if v]
-            if len(path) > 1:
-                draw.line(path, fill=color, width=1)
-            if visible[i, t]:
+        lo = max(0, t - tail)
+        for i in range(len(keep)):
+            for s in range(lo, t):  # segment s -> s + 1, styled by its end points' visibility
+                if finite[i, s] and finite[i, s + 1]:
+                    seen = visible[i, s] and visible[i, s + 1]
+                    draw.line([tuple(uv_px[i, s]), tuple(uv_px[i, s + 1])],
+                              fill=solid[i] if seen else faded[i], width=2 if seen else 1)
+            if finite[i, t]:
                 x, y = uv_px[i, t]
-                draw.ellipse([x - radius, y - radius, x + radius, y + radius], fill=color)
-        frames.append(np.asarray(image))
-    return np.stack(frames)
+                box = [x - radius, y - radius, x + radius, y + radius]
+                if visible[i, t]:
+                    draw.ellipse(box, fill=solid[i])
+                else:
+                    draw.ellipse(box, outline=faded[i], width=1)
+        yield np.asarray(image)
 
 
 def plot_trajectory(cam_to_world: np.ndarray, size: int = 512,

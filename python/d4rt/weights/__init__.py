@@ -12,12 +12,19 @@ from pathlib import Path
 DEFAULT_DIR = Path(__file__).resolve().parent / "default"
 
 
-@lru_cache(maxsize=1)
-def load_default():
-    """The embedded default D4RT, in eval mode (loaded once per process)."""
+def load_default(device=None):
+    """The embedded default D4RT, in eval mode, on ``device`` (None/"auto": CUDA when
+    available, else the CPU); loaded once per process and device."""
+    from d4rt.device import resolve_device
+
+    return _load(str(resolve_device(device)))
+
+
+@lru_cache(maxsize=4)
+def _load(device: str):
     from d4rt.model import D4RT
 
     if not (DEFAULT_DIR / "model.safetensors").is_file():
         raise FileNotFoundError(f"the embedded checkpoint is missing from {DEFAULT_DIR}; "
                                 "reinstall d4rt or pass model=D4RT.from_pretrained(path)")
-    return D4RT.from_pretrained(DEFAULT_DIR).eval()
+    return D4RT.from_pretrained(DEFAULT_DIR, device=device).eval()
