@@ -17,7 +17,6 @@ from d4rt.io.export import (
 )
 from d4rt.viz import color_range, colorize, draw_tracks, plot_trajectory, write_mp4, write_png
 
-
 MARKER = "reconstruction.npz"
 
 
