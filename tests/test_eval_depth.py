@@ -179,3 +179,107 @@ def test_incremental_l1_oracle_equals_direct_sums():
         r = s * p + t - g
         expected = (np.abs(r).sum(), (np.sign(r) * p).sum(), np.sign(r).sum())
         assert oracle(s, t) == pytest.approx(expected, rel=1e-12, abs=1e-9)
+
+
+# ------------------------------------------------ reference precision (CUT3R runs in float32)
+
+
+def _cut3r_reference(pred, gt, alignment, post_clip_max=None):
+    """CUT3R depth_evaluation for one flattened sequence, step by step in torch on the given
+    dtypes (no cast): align_with_scale / align_with_lad2 (torch.optim.Adam), then AbsRel and
+    δ<1.25. Returns (s, t, abs_rel, delta_1)."""
+    p, g = torch.from_numpy(pred), torch.from_numpy(gt)
+    t = 0.0
+    if alignment == "scale":
+        s = torch.nanmean(g) / torch.nanmean(p)
+        for _ in range(10):
+            w = 1.0 / ((s * p - g).abs() + 1e-8)
+            s = torch.sum(w * p * g) / torch.sum(w * p**2)
+        s = s.clamp(min=1e-3)
+        p = s * p
+        s = s.item()
+    else:
+        s0 = (torch.median(g) / torch.median(p)).item()
+        s_ = torch.tensor([s0], requires_grad=True, dtype=p.dtype)
+        t_ = torch.tensor([0.0], requires_grad=True, dtype=p.dtype)
+        opt = torch.optim.Adam([s_, t_], lr=1e-4)
+        prev = None
+        for _ in range(1000):
+            opt.zero_grad()
+            loss = torch.sum(torch.abs(s_ * p + t_ - g))
+            loss.backward()
+            opt.step()
+            if prev is not None and torch.abs(prev - loss) < 1e-6:
+                break
+            prev = loss.item()
+        s, t = s_.item(), t_.item()
+        p = s * p + t
+    if post_clip_max is not None:
+        p = torch.clamp(p, max=post_clip_max)
+    abs_rel = torch.mean(torch.abs(p - g) / g).item()
+    p = torch.clamp(p, min=1e-5)
+    delta_1 = torch.mean((torch.maximum(p / g, g / p) < 1.25).float()).item()
+    return s, t, abs_rel, delta_1
+
+
+def _float32_case(seed, n):
+    rng = np.random.default_rng(seed)
+    g = rng.uniform(0.5, 60.0, n).astype(np.float32)
+    p = (g / 3.0 * np.exp(rng.normal(0, 0.15, n)) + rng.normal(0, 0.05, n)).astype(np.float32)
+    return np.abs(p) + np.float32(0.01), g
+
+
+# The 10 IRLS steps are chaotic (weights up to 1e8): a 1-ulp change in one sum grows ~3x per
+# step, so numpy's and torch's summation orders alone move the float32 S fit by ~3e-6 on 64
+# pixels and ~1e-4 on 2e4 (float64: ~1e-11 and ~1e-7). No re-implementation can match it to
+# 1e-6 without torch's own reduction order; S is compared at 2e-5 on small inputs, SS
+# (stable) at 1e-6 on large ones.
+_N = {"scale": 64, "scale&shift": 20000}
+_RTOL = {"scale": 2e-5, "scale&shift": 1e-6}
+
+
+@pytest.mark.parametrize("alignment", ["scale", "scale&shift"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reference_precision_equals_cut3r_float32(alignment, seed):
+    p, g = _float32_case(seed, _N[alignment])
+    s_ref, t_ref, abs_rel, delta_1 = _cut3r_reference(p, g, alignment, post_clip_max=70.0)
+    m = video_depth_metrics(p, g, alignment=alignment, preset="sintel")
+    assert m["scale"] == pytest.approx(s_ref, rel=_RTOL[alignment])
+    assert m["shift"] == pytest.approx(t_ref, rel=1e-6, abs=1e-7)
+    assert m["abs_rel"] == pytest.approx(abs_rel, rel=_RTOL[alignment])
+    assert m["delta_1"] == pytest.approx(delta_1, abs=1e-6 if alignment != "scale" else 1 / 64)
+
+
+@pytest.mark.parametrize("alignment", ["scale", "scale&shift"])
+def test_reference_precision_mixed_dtypes(alignment):
+    """Bonn / KITTI: float32 prediction, float64 gt — s·p and p² in float32, the rest in
+    float64, exactly as torch promotes."""
+    p, g = _float32_case(3, _N[alignment])
+    g = g.astype(np.float64) + 1e-3
+    s_ref, _, abs_rel, _ = _cut3r_reference(p, g, alignment)
+    m = video_depth_metrics(p, g, alignment=alignment, preset="bonn")
+    assert m["scale"] == pytest.approx(s_ref, rel=_RTOL[alignment])
+    assert m["abs_rel"] == pytest.approx(abs_rel, rel=_RTOL[alignment])
+
+
+@pytest.mark.parametrize("alignment", ["scale", "scale&shift"])
+def test_float64_precision_is_the_float64_reference(alignment):
+    p, g = _float32_case(4, _N[alignment])
+    s_ref, _, abs_rel, _ = _cut3r_reference(p.astype(np.float64), g.astype(np.float64),
+                                            alignment)
+    m = video_depth_metrics(p, g, alignment=alignment, precision="float64")
+    assert m["scale"] == pytest.approx(s_ref, rel=1e-9)
+    assert m["abs_rel"] == pytest.approx(abs_rel, rel=1e-9)
+    with pytest.raises(ValueError, match="precision"):
+        video_depth_metrics(p, g, precision="float16")
+
+
+def test_no_valid_pixel_scale_and_shift_as_reference():
+    gt = np.zeros((2, 3, 3))
+    pred = np.ones_like(gt)
+    expected = {"none": (1.0, 0.0), "lstsq": (0.0, 0.0), "scale": (None, 0.0),
+                "scale&shift": (None, 0.0), "median": (None, 0.0)}
+    for alignment, (s, t) in expected.items():
+        m = video_depth_metrics(pred, gt, alignment=alignment)
+        assert m["valid_pixels"] == 0 and m["abs_rel"] == 0.0 and m["delta_1"] == 0.0
+        assert (np.isnan(m["scale"]) if s is None else m["scale"] == s) and m["shift"] == t

@@ -247,3 +247,51 @@ def test_tapvid3d_loader_groups_by_source_folder(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "d4rt.data.readers", fake)
     clips, n = load_clips("tapvid3d", tmp_path)
     assert n == 2 and [c.source for c in clips] == ["adt", "pstudio"]
+
+
+def test_sintel_loader_defaults_to_the_published_14(tmp_path, monkeypatch):
+    from d4rt.eval.runners import SINTEL_SEQUENCES
+
+    present = ["alley_1", "alley_2", "bamboo_1", "temple_3", "market_6"]
+    fake = types.ModuleType("d4rt.data.readers")
+    fake.list_sintel = lambda root: present
+    fake.read_sintel = lambda root, seq: seq
+    pkg = types.ModuleType("d4rt.data")
+    pkg.readers = fake
+    monkeypatch.setitem(sys.modules, "d4rt.data", pkg)
+    monkeypatch.setitem(sys.modules, "d4rt.data.readers", fake)
+    clips, n = load_clips("sintel", tmp_path)
+    assert n == 3 and list(clips) == ["alley_2", "temple_3", "market_6"]
+    clips, n = load_clips("sintel", tmp_path, all_sequences=True)
+    assert n == 5 and list(clips) == present
+    assert len(SINTEL_SEQUENCES) == 14 and "alley_1" not in SINTEL_SEQUENCES
+
+
+def test_pose_auc_under_both_protocols_and_one_frame_clip():
+    from d4rt.eval import pose
+
+    clips = [make_clip(11, t=6), make_clip(12, t=6)]
+
+    def noisy(clip):
+        rec = oracle_reconstruction(clip)
+        rng = np.random.default_rng(len(clip.name) + int(clip.name[-2:]))
+        c2w = rec.cam_to_world.copy()
+        for k in range(1, len(c2w)):
+            c2w[k, :3, :3] = _rot_z(rng.normal(0, 0.2)) @ c2w[k, :3, :3]
+            c2w[k, :3, 3] += rng.normal(0, 0.05, 3)
+        rec.cam_to_world = c2w
+        return rec
+
+    run = run_benchmark(clips, reconstruct_clip_fn=noisy, progress=False)
+    pooled = {}
+    for protocol, suffix in (("vggt", ""), ("mapanything", "_mapanything")):
+        r = np.concatenate([p["pose_pairs"][protocol]["rot_deg"] for p in run.per_sequence])
+        t = np.concatenate([p["pose_pairs"][protocol]["trans_deg"] for p in run.per_sequence])
+        assert len(r) == 2 * 15
+        for tau in (5, 15, 30):
+            assert run.summary["pose"][f"auc_{tau}{suffix}"] == pose.pose_auc(r, t, tau)
+        pooled[protocol] = t  # (rotations about z commute: equal rotation errors)
+    assert not np.allclose(pooled["vggt"], pooled["mapanything"], atol=1e-3)
+    one = make_clip(13, t=1)
+    s1 = run_benchmark([one], reconstruct_clip_fn=oracle_reconstruction, progress=False).summary
+    assert s1["pose"]["degenerate_sequences"] == 1 and np.isnan(s1["pose"]["auc_30"])

@@ -45,6 +45,9 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
     parser.add_argument("--out", default="eval_results", help="output folder for JSON and .md")
     parser.add_argument("--max-clips", type=int, default=None,
                         help="evaluate only the first N clips (quick runs)")
+    parser.add_argument("--all-sequences", action="store_true",
+                        help="sintel: every sequence instead of the 14 of the published tables "
+                             "(MonST3R's evaluation list)")
     parser.add_argument("--method", default=None, help="method name in the tables")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
@@ -68,7 +71,8 @@ def run_eval(args: argparse.Namespace) -> int:
         print("error: --max-clips must be >= 1", file=sys.stderr)
         return 2
     try:
-        clips, count = load_clips(args.benchmark, args.root, max_clips=args.max_clips)
+        clips, count = load_clips(args.benchmark, args.root, max_clips=args.max_clips,
+                                  all_sequences=args.all_sequences)
     except DatasetNotFoundError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

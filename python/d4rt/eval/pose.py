@@ -4,8 +4,10 @@
   (``main_ape.ape(..., PoseRelation.translation_part, align=True, correct_scale=True)`` and
   ``main_rpe.rpe(..., delta=1, delta_unit=frames, all_pairs=True)`` on the aligned
   trajectory): :func:`trajectory_metrics`.
-* Relative-pose AUC over all frame pairs, as VGGT's ``evaluation/test_co3d.py``:
-  :func:`relative_pose_errors`, :func:`pose_auc`.
+* Relative-pose AUC over all frame pairs under VGGT's protocol (``evaluation/test_co3d.py``
+  of its ``evaluation`` branch) or MapAnything's (``mapanything/utils/metrics.py``, called
+  by ``benchmarking/dense_n_view/benchmark.py``): :func:`relative_pose_errors`,
+  :func:`pose_auc`.
 
 Poses are (T, 4, 4) rigid matrices; the convention (``cam_to_world`` or ``world_to_cam``)
 is named in each function. Positions are in the trajectory's own units.
@@ -66,10 +68,46 @@ def _check_poses(poses, name):
     return p
 
 
+def _inverse_se3(p: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) rigid -> inverse [Rᵀ, −Rᵀt] in closed form (evo ``lie.se3_inverse``,
+    VGGT / MapAnything ``closed_form_inverse_se3``)."""
+    r_t = np.swapaxes(p[..., :3, :3], -1, -2)
+    out = np.zeros_like(p)
+    out[..., :3, :3] = r_t
+    out[..., :3, 3] = -(r_t @ p[..., :3, 3:])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def _quaternion_xyzw(r: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) rotations -> (M, 4) quaternions (x, y, z, w), VGGT ``mat_to_quat``
+    arithmetic: q_abs = sqrt(max(0, 1 ± m00 ± m11 ± m22)); of the four candidates
+    (each row of the 4×4 product table divided by 2·max(q_abs_k, 0.1)) the one with the
+    largest q_abs is kept. Unit length up to rounding; the sign is arbitrary."""
+    m = r.reshape(-1, 3, 3)
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+    q_abs = np.sqrt(np.maximum(0.0, np.stack([
+        1.0 + m00 + m11 + m22, 1.0 + m00 - m11 - m22,
+        1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22], -1)))
+    by_rijk = np.stack([  # (M, 4 candidates, 4 components r, i, j, k)
+        np.stack([q_abs[:, 0] ** 2, m21 - m12, m02 - m20, m10 - m01], -1),
+        np.stack([m21 - m12, q_abs[:, 1] ** 2, m10 + m01, m02 + m20], -1),
+        np.stack([m02 - m20, m10 + m01, q_abs[:, 2] ** 2, m12 + m21], -1),
+        np.stack([m10 - m01, m20 + m02, m21 + m12, q_abs[:, 3] ** 2], -1),
+    ], axis=1)
+    cand = by_rijk / (2.0 * np.maximum(q_abs, 0.1)[:, :, None])
+    best = cand[np.arange(len(m)), np.argmax(q_abs, axis=1)]
+    return best[:, [1, 2, 3, 0]]
+
+
 def _rotation_angle_deg(r: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) -> rotation angle in degrees, arccos((tr R − 1) / 2) clipped to [-1, 1]."""
-    cos = (np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    """(M, 3, 3) -> rotation angle in degrees as evo's ``lie.so3_log_angle`` (the norm of
+    scipy's ``Rotation.from_matrix(r).as_rotvec()``): 2·atan2(|q_xyz|, |q_w|) of the
+    rotation's quaternion. Exact near 0°, where arccos((tr R − 1)/2) bottoms out at ~1e-6°."""
+    q = _quaternion_xyzw(r)
+    return np.degrees(2.0 * np.arctan2(np.linalg.norm(q[:, :3], axis=1), np.abs(q[:, 3])))
 
 
 def apply_sim3(poses, s: float, r: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -113,7 +151,9 @@ def rpe(pred_cam_to_world, gt_cam_to_world, *, delta: int = 1) -> tuple[float, f
     """Relative pose error over frame pairs (i, i+delta), evo RPE with ``all_pairs=True``.
 
     For each pair, E = (Q_i⁻¹ Q_{i+δ})⁻¹ (P_i⁻¹ P_{i+δ}) with Q ground truth and P the
-    (already aligned) prediction, both ``cam_to_world``. Returns
+    (already aligned) prediction, both ``cam_to_world``; inverses in closed form and the
+    angle through the rotation vector, as evo (``core/metrics.py::RPE``,
+    ``core/lie_algebra.py::so3_log_angle``). Returns
     ``(rmse of |trans(E)| in gt units, rmse of angle(rot(E)) in degrees)``.
     Pass the trajectory returned by :func:`ate` to match MonST3R/CUT3R.
     """
@@ -122,9 +162,9 @@ def rpe(pred_cam_to_world, gt_cam_to_world, *, delta: int = 1) -> tuple[float, f
     same_shape(pred, gt, "pred_cam_to_world", "gt_cam_to_world")
     if not isinstance(delta, int) or delta < 1 or delta >= len(gt):
         raise ValueError(f"delta must be an int in [1, T-1] = [1, {len(gt) - 1}], got {delta!r}")
-    rel_gt = np.linalg.inv(gt[:-delta]) @ gt[delta:]
-    rel_pred = np.linalg.inv(pred[:-delta]) @ pred[delta:]
-    e = np.linalg.inv(rel_gt) @ rel_pred
+    rel_gt = _inverse_se3(gt[:-delta]) @ gt[delta:]  # evo lie.relative_se3
+    rel_pred = _inverse_se3(pred[:-delta]) @ pred[delta:]
+    e = _inverse_se3(rel_gt) @ rel_pred
     trans = np.linalg.norm(e[:, :3, 3], axis=1)
     rot = _rotation_angle_deg(e[:, :3, :3])
     return float(np.sqrt(np.mean(trans**2))), float(np.sqrt(np.mean(rot**2)))
@@ -148,72 +188,97 @@ def trajectory_metrics(pred_cam_to_world, gt_cam_to_world) -> dict[str, float | 
             "reason": ""}
 
 
-def _quaternion_wxyz(r: np.ndarray) -> np.ndarray:
-    """(M, 3, 3) rotations -> (M, 4) unit quaternions (sign arbitrary)."""
-    m = r.reshape(-1, 3, 3)
-    tr = np.trace(m, axis1=1, axis2=2)
-    cand = np.stack([
-        np.stack([1 + tr, m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0],
-                  m[:, 1, 0] - m[:, 0, 1]], -1),
-        np.stack([m[:, 2, 1] - m[:, 1, 2], 1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2],
-                  m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0]], -1),
-        np.stack([m[:, 0, 2] - m[:, 2, 0], m[:, 0, 1] + m[:, 1, 0],
-                  1 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2], m[:, 1, 2] + m[:, 2, 1]], -1),
-        np.stack([m[:, 1, 0] - m[:, 0, 1], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1],
-                  1 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2]], -1),
-    ], axis=1)  # (M, 4 candidates, 4); candidate k is 4·q·q_k, best conditioned for largest q_k
-    diag = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], -1)
-    diag[:, 1:] = 2 * diag[:, 1:] - tr[:, None]
-    best = cand[np.arange(len(m)), np.argmax(diag, axis=1)]
-    return best / np.linalg.norm(best, axis=1, keepdims=True)
+PROTOCOLS = ("vggt", "mapanything")
+"""Relative-pose protocols of :func:`relative_pose_errors`."""
+
+_EPS = 1e-15  # VGGT's eps: the floor of both losses and the translation normaliser
 
 
-def relative_pose_errors(pred_world_to_cam, gt_world_to_cam) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation and translation-direction errors (degrees) of every frame pair i < j, VGGT.
+_NATIVE = {"vggt": "world_to_cam", "mapanything": "cam_to_world"}
+"""The pose convention each reference's relative-pose code receives."""
 
-    Convention: ``world_to_cam`` E (OpenCV); the relative pose of a pair is
-    E_i E_j⁻¹ (camera j -> camera i). It is unchanged by any similarity of the world, so no
-    first-camera alignment is needed (VGGT's alignment to the first camera gives the same
-    numbers). Errors, per pair:
-        rot   = arccos(2 (q̂·q)² − 1)    (quaternion dot, so q and −q agree; 1 − (q̂·q)²
-                                           clamped >= 1e-15 as in VGGT)
-        trans = arccos(|t̂·t| / (|t̂||t|)), then min(θ, 180° − θ); a zero translation
-                (undefined direction) gives 90°, as VGGT's normalisation by |t| + 1e-15.
-    Returns two (T(T−1)/2,) arrays ordered as ``itertools.combinations(range(T), 2)``.
+
+def _relative_poses(poses: np.ndarray, protocol: str) -> np.ndarray:
+    """(T, 4, 4) poses in the protocol's native convention -> (T(T−1)/2, 4, 4) pairwise
+    poses P_i⁻¹ P_j of pairs i < j.
+
+    ``vggt`` (world_to_cam E): P_k = E_k E_0⁻¹ (``align_to_first_camera``), then P_i⁻¹ P_j —
+    the cam_to_world formula applied to world_to_cam matrices, so not the relative pose of
+    the two cameras (vggt issue #229). ``mapanything`` (cam_to_world C): C_i⁻¹ C_j
+    = E_i E_j⁻¹, the true pose of camera j in camera i.
     """
-    pred = _check_poses(pred_world_to_cam, "pred_world_to_cam")
-    gt = _check_poses(gt_world_to_cam, "gt_world_to_cam")
-    same_shape(pred, gt, "pred_world_to_cam", "gt_world_to_cam")
-    if len(gt) < 2:
-        raise ValueError(f"relative pose errors need at least 2 frames, got {len(gt)}")
-    i, j = np.triu_indices(len(gt), k=1)
-    rel_gt = gt[i] @ np.linalg.inv(gt[j])
-    rel_pred = pred[i] @ np.linalg.inv(pred[j])
-    dot = np.sum(_quaternion_wxyz(rel_gt[:, :3, :3]) * _quaternion_wxyz(rel_pred[:, :3, :3]), 1)
-    loss = np.maximum(1.0 - dot**2, 1e-15)
-    rot = np.degrees(np.arccos(np.clip(1.0 - 2.0 * loss, -1.0, 1.0)))
-    tg, tp = rel_gt[:, :3, 3], rel_pred[:, :3, 3]
-    ng, npred = np.linalg.norm(tg, axis=1), np.linalg.norm(tp, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos = np.abs(np.sum(tg * tp, axis=1)) / (ng * npred)
-    cos = np.where((ng == 0) | (npred == 0), 0.0, cos)
-    trans = np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
-    trans = np.minimum(trans, np.abs(180.0 - trans))
-    return rot, trans
+    if protocol == "vggt":
+        poses = poses @ _inverse_se3(poses[:1])
+    i, j = np.triu_indices(len(poses), k=1)
+    return _inverse_se3(poses[i]) @ poses[j]
+
+
+def relative_pose_errors(
+    pred_poses, gt_poses, *, protocol: str = "vggt", convention: str = "world_to_cam"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation-direction errors (degrees) of every frame pair i < j.
+
+    Args:
+        pred_poses, gt_poses: (T, 4, 4) rigid poses (OpenCV), T >= 1, in ``convention``
+            (``world_to_cam`` or ``cam_to_world``). Give each protocol its native one
+            (``vggt``: world_to_cam, ``mapanything``: cam_to_world) to reproduce the
+            reference to the last bit; otherwise they are inverted (closed form) first.
+        protocol: ``vggt`` — VGGT ``evaluation/test_co3d.py`` (branch ``evaluation``):
+            ``align_to_first_camera`` then ``se3_to_relative_pose_error``, whose pairwise
+            quantity is P_i⁻¹ P_j of the first-camera-aligned world_to_cam matrices (see
+            :func:`_relative_poses`); ``mapanything`` — MapAnything
+            ``mapanything/utils/metrics.py::se3_to_relative_pose_error`` on cam_to_world
+            poses, i.e. the true relative pose. Both are invariant to a similarity of the
+            world; they differ whenever the cameras rotate.
+
+    Errors, per pair, with VGGT's arithmetic (``rotation_angle``,
+    ``compare_translation_by_angle``; MapAnything's metrics.py has the same functions):
+        rot   = arccos(1 − 2 max(1 − (q̂·q)², 1e-15))             (``mat_to_quat`` quaternions)
+        trans = arccos(sqrt(1 − max(1 − (t̂'·t')², 1e-15))), t' = t / (|t| + 1e-15),
+                then min(θ, |180° − θ|); a zero translation gives 90°.
+    So a perfect pair scores ~3e-6° (the floors), not 0, and a translation of norm ≲ 1e-14
+    (e.g. rounding noise of a static camera) is shrunk towards 90°. MapAnything also divides
+    translations by a point-cloud scale first, which only moves the 1e-15 terms.
+    Returns two (T(T−1)/2,) arrays ordered as ``itertools.combinations(range(T), 2)``;
+    empty for T = 1, as in the references.
+    """
+    pred = _check_poses(pred_poses, "pred_poses")
+    gt = _check_poses(gt_poses, "gt_poses")
+    same_shape(pred, gt, "pred_poses", "gt_poses")
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    if convention not in ("world_to_cam", "cam_to_world"):
+        raise ValueError(f"convention must be 'world_to_cam' or 'cam_to_world', got {convention!r}")
+    if len(gt) < 1:
+        raise ValueError("relative pose errors need at least 1 frame, got 0")
+    if convention != _NATIVE[protocol]:
+        pred, gt = _inverse_se3(pred), _inverse_se3(gt)
+    rel_gt, rel_pred = _relative_poses(gt, protocol), _relative_poses(pred, protocol)
+    dot = np.sum(_quaternion_xyzw(rel_pred[:, :3, :3]) * _quaternion_xyzw(rel_gt[:, :3, :3]), 1)
+    loss_q = np.maximum(1.0 - dot**2, _EPS)
+    rot = np.arccos(1.0 - 2.0 * loss_q) * 180.0 / np.pi
+    tp, tg = rel_pred[:, :3, 3], rel_gt[:, :3, 3]
+    tp = tp / (np.linalg.norm(tp, axis=1, keepdims=True) + _EPS)
+    tg = tg / (np.linalg.norm(tg, axis=1, keepdims=True) + _EPS)
+    loss_t = np.maximum(1.0 - np.sum(tp * tg, axis=1) ** 2, _EPS)
+    trans = np.arccos(np.sqrt(1.0 - loss_t)) * 180.0 / np.pi
+    return rot, np.minimum(trans, np.abs(180.0 - trans))
 
 
 def pose_auc(rot_err_deg, trans_err_deg, max_threshold: int = 30) -> float:
-    """VGGT AUC@τ: e = max(rot, trans) per pair; histogram over 1° bins [0,1), …, [τ−1, τ]
+    """AUC@τ as VGGT ``evaluation/test_co3d.py::calculate_auc_np`` (MapAnything's copy is
+    identical): e = max(rot, trans) per pair; histogram over 1° bins [0,1), …, [τ−1, τ]
     (numpy ``histogram`` bins, last one closed); AUC = mean over bins of the cumulative
     fraction of pairs. In [0, 1]; errors above τ (and NaN) only count in the denominator.
+    No pair (a one-frame sequence) gives NaN, as the reference's 0/0.
     """
     r = as_float_array(rot_err_deg, "rot_err_deg", ndim=1)
     t = as_float_array(trans_err_deg, "trans_err_deg", ndim=1)
     same_shape(r, t, "rot_err_deg", "trans_err_deg")
-    if len(r) == 0:
-        raise ValueError("pose_auc needs at least one pair")
     if not isinstance(max_threshold, int) or max_threshold < 1:
         raise ValueError(f"max_threshold must be a positive int, got {max_threshold!r}")
+    if len(r) == 0:
+        return float("nan")
     err = np.maximum(r, t)
     hist, _ = np.histogram(err[np.isfinite(err)], bins=np.arange(max_threshold + 1))
     return float(np.mean(np.cumsum(hist / len(err))))

@@ -42,6 +42,14 @@ SYNTHETIC_TEST_CONFIG = {"num_frames": 16, "height": 96, "width": 128, "num_trac
 """Clips of the synthetic benchmark: the first 16 seeds of the test split (``--max-clips``
 changes it)."""
 
+SINTEL_SEQUENCES = (
+    "alley_2", "ambush_4", "ambush_5", "ambush_6", "cave_2", "cave_4", "market_2", "market_5",
+    "market_6", "shaman_3", "sleeping_1", "sleeping_2", "temple_2", "temple_3",
+)
+"""The 14 Sintel sequences of MonST3R's ``dust3r/eval_metadata.py`` (``seq_list``), on which
+MonST3R / CUT3R / π³ report Sintel pose and video depth; ``load_clips(...,
+all_sequences=True)`` takes every sequence instead."""
+
 VISIBILITY_THRESHOLD = 0.5
 """A predicted track point is visible when its visibility probability is > 0.5."""
 
@@ -114,11 +122,13 @@ def _missing(spec: BenchmarkSpec, root, why: str) -> DatasetNotFoundError:
     )
 
 
-def load_clips(benchmark: str, root: str | Path | None, max_clips: int | None = None):
+def load_clips(benchmark: str, root: str | Path | None, max_clips: int | None = None,
+               all_sequences: bool = False):
     """Lazily load a benchmark's clips. Returns ``(iterator, count)``.
 
-    Readers are imported here, on use. Raises :class:`DatasetNotFoundError` (with the
-    expected layout) when the data is absent.
+    Sintel: the 14 :data:`SINTEL_SEQUENCES` of the published tables (those present under
+    ``root``), or every sequence with ``all_sequences``. Readers are imported here, on use.
+    Raises :class:`DatasetNotFoundError` (with the expected layout) when the data is absent.
     """
     if benchmark not in BENCHMARKS:
         raise ValueError(f"benchmark must be one of {sorted(BENCHMARKS)}, got {benchmark!r}")
@@ -140,7 +150,10 @@ def load_clips(benchmark: str, root: str | Path | None, max_clips: int | None = 
     from d4rt.data import readers
 
     if benchmark == "sintel":
-        sequences = cap(list(readers.list_sintel(root)))
+        sequences = list(readers.list_sintel(root))
+        if not all_sequences:
+            sequences = [s for s in sequences if s in SINTEL_SEQUENCES]
+        sequences = cap(sequences)
         if not sequences:
             raise _missing(spec, root, "no Sintel sequence found")
         return (readers.read_sintel(root, seq) for seq in sequences), len(sequences)
@@ -224,17 +237,25 @@ def evaluate_clip(clip, rec, spec: BenchmarkSpec) -> dict[str, Any]:
     has_world = _has(clip, "world_to_cam") and (
         (getattr(clip, "meta", None) or {}).get("world") != "camera")
     if spec.eval_depth and _has(clip, "depth"):
-        gt = np.asarray(clip.depth, dtype=np.float64)
+        # dtypes as the reference sees them: gt as the dataset stores it, float32 predictions
+        gt = np.asarray(clip.depth)
         pred = resize_bilinear(np.asarray(rec.depth, dtype=np.float64), *gt.shape[1:])
+        pred = pred.astype(np.float32)
         out["depth"] = {a: depth_metrics.video_depth_metrics(pred, gt, alignment=a,
                                                              preset=spec.depth_preset)
                         for a in spec.depth_alignments}
-    if spec.eval_pose and has_world and t >= 2:
+    if spec.eval_pose and has_world:
         gt_w2c = np.asarray(clip.world_to_cam, dtype=np.float64)
         pred_c2w = np.asarray(rec.cam_to_world, dtype=np.float64)
-        out["pose"] = pose_metrics.trajectory_metrics(pred_c2w, np.linalg.inv(gt_w2c))
-        r_err, t_err = pose_metrics.relative_pose_errors(np.linalg.inv(pred_c2w), gt_w2c)
-        out["pose_pairs"] = {"rot_deg": r_err.tolist(), "trans_deg": t_err.tolist()}
+        gt_c2w = np.linalg.inv(gt_w2c)
+        out["pose"] = pose_metrics.trajectory_metrics(pred_c2w, gt_c2w)
+        native = {"vggt": (np.linalg.inv(pred_c2w), gt_w2c, "world_to_cam"),
+                  "mapanything": (pred_c2w, gt_c2w, "cam_to_world")}
+        out["pose_pairs"] = {}
+        for protocol, (pred, gt, convention) in native.items():
+            r_err, t_err = pose_metrics.relative_pose_errors(pred, gt, protocol=protocol,
+                                                             convention=convention)
+            out["pose_pairs"][protocol] = {"rot_deg": r_err.tolist(), "trans_deg": t_err.tolist()}
     if _has(clip, "tracks_3d", "visibility", "track_queries") and (
         spec.eval_tracks or spec.eval_world_tracks
     ):
@@ -278,7 +299,8 @@ def aggregate(per_sequence: Sequence[dict[str, Any]], spec: BenchmarkSpec) -> di
     """Benchmark summary, each part as its protocol averages:
     depth weighted by valid pixels (CUT3R); pose a plain mean over non-degenerate sequences
     (count of degenerate ones reported); AUC over the pooled pairs of all sequences (VGGT
-    pools a category's pairs); camera- and world-frame tracks mean per source then over
+    pools a category's pairs), ``auc_{τ}`` under VGGT's protocol and
+    ``auc_{τ}_mapanything`` under MapAnything's; camera- and world-frame tracks mean per source then over
     sources (TAPVid-3D; St4RTrack reports each source); point clouds plain mean."""
     summary: dict[str, Any] = {"num_sequences": len(per_sequence)}
     with_depth = [s for s in per_sequence if "depth" in s]
@@ -291,10 +313,13 @@ def aggregate(per_sequence: Sequence[dict[str, Any]], spec: BenchmarkSpec) -> di
         ok = [s["pose"] for s in with_pose if not s["pose"]["degenerate"]]
         pose = {k: _mean(p[k] for p in ok) for k in ("ate", "rpe_trans", "rpe_rot_deg")}
         pose["degenerate_sequences"] = len(with_pose) - len(ok)
-        r = np.concatenate([s["pose_pairs"]["rot_deg"] for s in with_pose])
-        t = np.concatenate([s["pose_pairs"]["trans_deg"] for s in with_pose])
-        for tau in (5, 15, 30):
-            pose[f"auc_{tau}"] = pose_metrics.pose_auc(r, t, tau)
+        for protocol in pose_metrics.PROTOCOLS:  # auc_{τ} (VGGT), auc_{τ}_mapanything
+            pairs = [s["pose_pairs"][protocol] for s in with_pose]
+            r = np.concatenate([p["rot_deg"] for p in pairs])
+            t = np.concatenate([p["trans_deg"] for p in pairs])
+            suffix = "" if protocol == "vggt" else f"_{protocol}"
+            for tau in (5, 15, 30):
+                pose[f"auc_{tau}{suffix}"] = pose_metrics.pose_auc(r, t, tau)
         summary["pose"] = pose
     with_tracks = [s for s in per_sequence if "tracks" in s]
     if with_tracks:

@@ -4,7 +4,7 @@
   source then their average, one table per scaling mode; ×100.
 * World-coordinate 3D tracking (St4RTrack protocol): APD_3D (×100) and EPE per source.
 * Video depth, camera pose and point clouds: AbsRel and δ<1.25 under S and SS alignment,
-  ATE, RPE-trans, RPE-rot (°), AUC@30, point-cloud L1; δ and AUC ×100.
+  ATE, RPE-trans, RPE-rot (°), AUC@30 (VGGT protocol), point-cloud L1; δ and AUC ×100.
 
 A table is omitted when the run has none of its metrics. "—" marks a missing value.
 """
@@ -77,7 +77,7 @@ def depth_pose_table(runs: Sequence[Mapping[str, Any]]) -> str | None:
     if not runs:
         return None
     header = ["Method", "AbsRel↓ (S)", "δ<1.25↑ (S)", "AbsRel↓ (SS)", "δ<1.25↑ (SS)",
-              "ATE↓", "RPE-T↓", "RPE-R↓ (°)", "AUC@30↑", "Points L1↓"]
+              "ATE↓", "RPE-T↓", "RPE-R↓ (°)", "AUC@30↑ (VGGT)", "Points L1↓"]
     rows = []
     for r in runs:
         d, p = r["summary"].get("depth", {}), r["summary"].get("pose", {})
