@@ -63,8 +63,8 @@ def _scale_irls(p: np.ndarray, g: np.ndarray) -> float:
     """CUT3R ``eval/video_depth/tools.py::depth_evaluation`` (``align_with_scale``):
     s0 = mean(g)/mean(p), 10 Weiszfeld (IRLS-L1) steps s ← Σ w p g / Σ w p²,
     w = 1 / (|s p − g| + 1e-8), then s = max(s, 1e-3). Each step in torch's dtype: the
-    means in their own dtypes, s·p and p² in p's dtype, the rest promoted (w reaches 1e8,
-    so float32 and float64 runs differ by up to ~1e-2 in s)."""
+    means in their own dtypes, s·p and p² in p's dtype, the rest promoted. w reaches 1e8,
+    so the result depends on rounding, and even on summation order (see docs/eval.md)."""
     work = np.result_type(p, g).type
     s = work(np.mean(g)) / work(np.mean(p))
     for _ in range(10):
@@ -308,8 +308,8 @@ def video_depth_metrics(
         mask: optional extra bool mask (same shape) of pixels to evaluate.
         precision: ``reference`` (default) — the fit, the aligned prediction s·p + t (in
             p's dtype) and the errors in the reference's dtypes; ``float64`` — all in
-            float64 (a more accurate fit, different numbers: up to ~1e-2 relative in
-            AbsRel (S) on float32 inputs).
+            float64 (different numbers on float32 inputs: ~1e-4 relative in AbsRel (S) on
+            our synthetic cases, up to 1.7e-2 on the inputs of issue #15).
 
     Valid pixels: gt finite and inside the preset's range (and ``mask``). The prediction
     must be finite on them (ValueError otherwise: a NaN prediction has no defined error).

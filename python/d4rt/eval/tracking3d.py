@@ -142,7 +142,9 @@ def tapvid3d_metrics(
             query frame (each clamped >= 1e-12); ``reproduce_2d`` per point, gt z / pred z
             (keeps the reprojection, so thresholds become the 2D ones); ``local_neighborhood``
             ``per_trajectory`` scaling, then each track pooled with all samples within
-            ``local_neighborhood_radius`` (strict <) at the same frame; ``none``.
+            ``local_neighborhood_radius`` (strict <) at the same frame, counts summed over
+            all pools of the video (one value per video, as the reference's unbatched
+            ``compute_tapvid3d_metrics``; ``per_track`` gives one per pool); ``none``.
         query_frames: (N,) query frame of each track; needed by ``per_trajectory``,
             ``median_on_queries`` and ``local_neighborhood``. The official
             ``evaluate_model.py`` passes unbatched queries to ``per_trajectory``, which fails
