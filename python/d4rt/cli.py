@@ -40,9 +40,17 @@ def _positive(text: str) -> int:
     return value
 
 
-def _add_reconstruct_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("video", help="video file (mp4, ...) or folder of frames")
-    p.add_argument("--model", help="checkpoint folder (default: the embedded model)")
+MODEL_HELP = ("checkpoint folder, OpenD4RT checkpoint, known name (d4rt weights list) or Hub repo id "
+              "org/name (default: the embedded model)")
+
+
+def _add_reconstruct_options(p: argparse.ArgumentParser, many: bool = False) -> None:
+    if many:
+        p.add_argument("video", nargs="+", help="video file (mp4, ...) or folder of frames; several videos, "
+                       "folders of videos or .txt lists of them: one folder per video in OUT")
+    else:
+        p.add_argument("video", help="video file (mp4, ...) or folder of frames")
+    p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--resolution", type=_size, help="output grid HxW of the maps (default: original)")
     p.add_argument("--reference", type=int, default=0, help="frame whose camera is the world (default 0)")
     p.add_argument("--chunk-length", type=_positive, help="frames per chunk for long videos (default: the model's)")
@@ -55,20 +63,26 @@ def _add_reconstruct_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def _reconstruct(args, points=None):
+def _load_model(args, device=None):
+    """The ``--model`` D4RT, or None for the embedded default."""
+    if not args.model:
+        return None
+    from d4rt.model import D4RT
+
+    return D4RT.from_pretrained(args.model, device=device)
+
+
+def _reconstruct(args, points=None, *, video_path=None, model=None):
     """Read the video, check ``points`` (N,3) against it, then reconstruct."""
     from d4rt.io.video import as_video
     from d4rt.pipeline import reconstruct
     from d4rt.pipeline.tracking import validate_points_txy
 
-    video = as_video(args.video, stride=args.stride, max_frames=args.max_frames)
+    video = as_video(video_path or args.video, stride=args.stride, max_frames=args.max_frames)
     if points is not None:
         validate_points_txy(points, *video.shape[:3])
-    model = None
-    if args.model:
-        from d4rt.model import D4RT
-
-        model = D4RT.from_pretrained(args.model).eval()
+    if model is None:
+        model = _load_model(args)
     rec = reconstruct(video, model, resolution=args.resolution, reference=args.reference,
                       chunk_length=args.chunk_length, overlap=args.overlap, batch_size=args.batch_size,
                       autocast=not args.fp32, robust_cameras=args.robust_cameras, progress=not args.quiet)
@@ -83,13 +97,58 @@ def grid_points(num_frames: int, height: int, width: int, n: int = 16, t: int = 
     return np.stack([np.full(n * n, t), xx.ravel(), yy.ravel()], -1)
 
 
-def cmd_reconstruct(args) -> int:
+def reconstruct_to(args, video_path, output, model=None) -> dict:
+    """Reconstruct one video and write every output (and a grid of tracks) into ``output``."""
     from d4rt.io.outputs import write_outputs
 
-    video, rec = _reconstruct(args)
+    video, rec = _reconstruct(args, video_path=video_path, model=model)
     tracks = rec.track(grid_points(*video.shape[:3], n=args.track_grid))
-    written = write_outputs(args.output, rec, video, tracks)
-    print(f"wrote {len(written)} outputs to {args.output}")
+    return write_outputs(output, rec, video, tracks)
+
+
+def _batch_model(args, device):
+    """Each rank's model on its device (the embedded default when no --model)."""
+    if args.model:
+        return _load_model(args, device)
+    from d4rt.weights import load_default
+
+    return load_default().to(device)
+
+
+def cmd_reconstruct(args) -> int:
+    from d4rt import batch
+
+    if not batch.is_many(args.video):
+        written = reconstruct_to(args, args.video[0], args.output)
+        print(f"wrote {len(written)} outputs to {args.output}")
+        return 0
+    outcomes = batch.run(args.video, args.output, lambda device: _batch_model(args, device),
+                         lambda video, folder, model: reconstruct_to(args, video, folder, model),
+                         progress=not args.quiet)
+    if batch.world()[0] == 0:
+        print((Path(args.output) / "summary.txt").read_text(), end="")
+    return int(any(o.status == "failed" for o in outcomes))
+
+
+def cmd_weights(args) -> int:
+    from d4rt.model import hub
+
+    if args.action == "download":
+        if not args.name:
+            raise ValueError("weights download needs NAME: a known name (d4rt weights list) or a Hub repo id")
+        from d4rt.model.pretrained import local_files
+
+        print(f"{args.name}: ready in {local_files(args.name, args.revision).path}")
+        return 0
+    try:
+        hub.hub()
+        state = hub.cache_state
+    except ImportError:
+        state = lambda release: 'unknown (pip install "d4rt[hub]")'  # noqa: E731
+    print(f"{'name':12s} {'frames':>6s} {'download':>9s}  {'repository/folder':68s} cached")
+    for r in hub.RELEASES.values():
+        print(f"{r.name:12s} {r.frames:6d} {f'~{r.download_gb:g} GB':>9s}  {r.repo_id + '/' + r.folder:68s} "
+              f"{state(r)}")
     return 0
 
 
@@ -172,8 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="d4rt", description="D4RT: 4D reconstruction from one video.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("reconstruct", help="cameras, depth, points and tracks of a video -> OUT folder")
-    _add_reconstruct_options(p)
+    p = sub.add_parser("reconstruct", help="cameras, depth, points and tracks of a video -> OUT folder "
+                       "(several videos: one folder each; torchrun --nproc_per_node=N -m d4rt reconstruct ...)")
+    _add_reconstruct_options(p, many=True)
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--track-grid", type=_positive, default=16, help="track an NxN grid of frame-0 points")
     p.set_defaults(func=cmd_reconstruct)
@@ -207,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the main job: reconstruct a synthetic test clip, write every output, "
                        "print accuracy against ground truth")
     p.add_argument("-o", "--output", default="d4rt_demo", help="output folder (default d4rt_demo)")
-    p.add_argument("--model", help="checkpoint folder (default: the embedded model)")
+    p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--clip", type=int, default=0, help="which clip of the synthetic test split")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
@@ -224,6 +284,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dst", help="output folder (model.safetensors + config.json)")
     p.add_argument("--config", help="OpenD4RT model.yaml/JSON (default: found beside SRC)")
     p.set_defaults(func=cmd_convert)
+
+    p = sub.add_parser("weights", help="known released weights: list them, or download one ahead of time")
+    p.add_argument("action", choices=["list", "download"])
+    p.add_argument("name", nargs="?", help="download: a known name (see list) or Hub repo id")
+    p.add_argument("--revision", help="download: Hub branch, tag or commit (default: main)")
+    p.set_defaults(func=cmd_weights)
 
     from d4rt.eval.cli import add_eval_arguments, run_eval
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 
 from d4rt.types import Prediction, Queries
@@ -338,9 +338,11 @@ class D4RT(nn.Module):
         save_file(state, str(directory / WEIGHTS_NAME), metadata={"format": "pt"})
         return directory
 
-    def load_weights(self, state_dict: dict[str, torch.Tensor]) -> None:
+    def load_weights(self, state_dict: dict[str, torch.Tensor], *, assign: bool = False) -> None:
         """Strictly load ``state_dict``; position and timestep tables of another size are
-        interpolated. Raises ValueError listing missing/unexpected keys or bad shapes."""
+        interpolated. ``assign``: keep the given tensors as parameters (no copy; for a model
+        built on the meta device). Raises ValueError listing missing/unexpected keys or bad
+        shapes."""
         own = self.state_dict()
         missing = sorted(set(own) - set(state_dict))
         unexpected = sorted(set(state_dict) - set(own))
@@ -350,23 +352,47 @@ class D4RT(nn.Module):
                 f"{missing}; unexpected keys {unexpected}"
             )
         try:
-            self.load_state_dict(dict(state_dict), strict=True)
+            self.load_state_dict(dict(state_dict), strict=True, assign=assign)
         except RuntimeError as err:
             raise ValueError(f"checkpoint does not match this D4RT config: {err}") from None
 
     @classmethod
-    def from_pretrained(
-        cls, directory: str | Path, device: str | torch.device = "cpu", **overrides
+    def from_state_dict(
+        cls, config: D4RTConfig, state_dict: dict[str, torch.Tensor], dtype: torch.dtype | None = None
     ) -> D4RT:
-        """Load a checkpoint written by ``save_pretrained``. ``overrides`` change config
-        fields (e.g. ``max_frames=64``; learned tables are then interpolated)."""
-        directory = Path(directory)
-        for name in (CONFIG_NAME, WEIGHTS_NAME):
-            if not (directory / name).is_file():
-                raise ValueError(f"{directory} is not a D4RT checkpoint: {name} missing")
-        config = D4RTConfig.load(directory / CONFIG_NAME)
-        if overrides:
-            config = config.replace(**overrides)
-        model = cls(config)
-        model.load_weights(load_file(str(directory / WEIGHTS_NAME)))
-        return model.to(device).eval()
+        """A model of ``config`` in eval mode holding the tensors of ``state_dict`` without
+        copying them (built on the meta device, then assigned), so memory-mapped tensors stay
+        mapped. ``dtype`` casts the floating-point tensors one by one (e.g. torch.bfloat16)."""
+        if dtype is not None:
+            if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+                raise ValueError(f"dtype must be a floating torch.dtype or None, got {dtype!r}")
+            state_dict = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state_dict.items()}
+        with torch.device("meta"):
+            model = cls(config)
+        model.load_weights(state_dict, assign=True)
+        return model.eval()
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        name_or_path: str | Path,
+        device: str | torch.device | None = None,
+        revision: str | None = None,
+        *,
+        dtype: torch.dtype | None = None,
+        **overrides,
+    ) -> D4RT:
+        """Load a model by name or path, in eval mode on ``device`` (None/"auto": CUDA if
+        available, else CPU).
+
+        name_or_path: a folder written by ``save_pretrained``; an OpenD4RT checkpoint file
+        (or its folder, converted on the fly); a known name (``d4rt weights list``, e.g.
+        "opend4rt-48"); or a Hugging Face Hub repo id "org/name[/folder]" holding either
+        format (needs ``pip install "d4rt[hub]"``). revision: Hub branch, tag or commit.
+        dtype: load the weights in this dtype (e.g. torch.bfloat16; run with autocast).
+        overrides change config fields (e.g. ``max_frames=64``; learned tables are then
+        interpolated). Weights are memory-mapped, not copied (docs/model.md#checkpoints).
+        """
+        from .pretrained import load  # pretrained builds on this module
+
+        return load(name_or_path, device=device, revision=revision, dtype=dtype, **overrides)

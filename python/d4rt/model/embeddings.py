@@ -81,8 +81,6 @@ class Fourier(nn.Module):
     def __init__(self, bands: int):
         super().__init__()
         self.bands = bands
-        freqs = math.pi * (2.0 ** torch.arange(bands, dtype=torch.float32))
-        self.register_buffer("freqs", freqs, persistent=False)
 
     @property
     def out_dim(self) -> int:
@@ -90,7 +88,9 @@ class Fourier(nn.Module):
 
     def forward(self, uv: torch.Tensor) -> torch.Tensor:
         """uv (..., 2) -> (..., 2·(1+2K)) in uv's dtype."""
-        ang = uv[..., None] * self.freqs.to(uv.dtype)  # (..., 2, K)
+        # computed per call (no buffer), so a model built on the meta device needs no fill-in
+        freqs = math.pi * 2.0 ** torch.arange(self.bands, dtype=torch.float32, device=uv.device)
+        ang = uv[..., None] * freqs.to(uv.dtype)  # (..., 2, K)
         feats = torch.cat([uv[..., None], torch.sin(ang), torch.cos(ang)], dim=-1)
         return feats.flatten(-2)
 

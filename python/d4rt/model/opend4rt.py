@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import zipfile
 from pathlib import Path
 
 import torch
@@ -77,8 +78,9 @@ def read_state_dict(path: str | Path, trust_pickle: bool = False) -> dict[str, t
 
         obj = load_file(str(path))
     else:
-        try:
-            obj = torch.load(path, map_location="cpu", weights_only=not trust_pickle)
+        try:  # zip-format checkpoints are memory-mapped: only the tensors used are read
+            obj = torch.load(path, map_location="cpu", weights_only=not trust_pickle,
+                             mmap=zipfile.is_zipfile(path))
         except Exception as err:  # noqa: BLE001 - re-raised with advice
             raise ValueError(
                 f"could not read {path} with weights_only=True ({err}); if you "
@@ -276,20 +278,25 @@ def from_opend4rt(
     *,
     default_aspect: str = "original",
     trust_pickle: bool = False,
+    dtype: torch.dtype | None = None,
+    **overrides,
 ) -> D4RT:
     """Our D4RT holding an OpenD4RT checkpoint, in eval mode on the CPU.
 
     config_path: their model.yaml (or JSON); default: looked up beside the checkpoint.
     default_aspect: aspect ratio used when ``encode`` gets none — "original" W/H (their
       training convention) or "one" (their inference scripts).
+    dtype: cast the weights (e.g. torch.bfloat16); overrides: D4RTConfig fields to change.
+    The checkpoint is memory-mapped where its format allows (safetensors, zip pickles).
     """
     checkpoint_path = Path(checkpoint_path)
     state = read_state_dict(checkpoint_path, trust_pickle=trust_pickle)
     their = read_config(config_path or _find_config(checkpoint_path))
     cfg = config_from_opend4rt(their, state, default_aspect=default_aspect)
-    model = D4RT(cfg)
-    model.load_weights(map_state_dict(state, cfg))
-    return model.eval()
+    ours = map_state_dict(state, cfg)
+    if overrides:
+        cfg = cfg.replace(**overrides)
+    return D4RT.from_state_dict(cfg, ours, dtype)
 
 
 def convert_opend4rt(

@@ -20,4 +20,4 @@ def load_default():
     if not (DEFAULT_DIR / "model.safetensors").is_file():
         raise FileNotFoundError(f"the embedded checkpoint is missing from {DEFAULT_DIR}; "
                                 "reinstall d4rt or pass model=D4RT.from_pretrained(path)")
-    return D4RT.from_pretrained(DEFAULT_DIR).eval()
+    return D4RT.from_pretrained(DEFAULT_DIR, device="cpu")
