@@ -140,7 +140,7 @@ def _from_hub(repo_id: str, sub: str, revision: str | None, text: str, release: 
         config = fetch(repo_id, config_name, revision)
         ckpt = fetch(repo_id, ckpt_name, revision)
     except missing as err:
-        offline = ", HF_HUB_OFFLINE is set and it is not cached" if hf.constants.is_offline_mode() else ""
+        offline = ", HF_HUB_OFFLINE is set and it is not cached" if hf.constants.HF_HUB_OFFLINE else ""
         raise ValueError(f"model {text!r}: no d4rt ({' + '.join(D4RT_FILES)}) or OpenD4RT "
                          f"({' + '.join(OPEND4RT_FILES)}) checkpoint in Hub repo {repo_id}"
                          f"{'/' + sub if sub else ''} ({type(err).__name__}{offline})") from None
@@ -159,7 +159,7 @@ def fetch(repo_id: str, filename: str, revision: str | None = None) -> Path:
         return path
     _discard(path)
     where = f"{repo_id}/{filename}"
-    if hf.constants.is_offline_mode():
+    if hf.constants.HF_HUB_OFFLINE:
         raise ValueError(f"the cached {where} was corrupt (hash mismatch) and is removed; "
                          "HF_HUB_OFFLINE is set, so it cannot be fetched again: rerun online")
     path = Path(hf.hf_hub_download(repo_id, filename, revision=revision, force_download=True))
