@@ -44,7 +44,8 @@ def test_reconstruct_writes_every_output(tmp_path, checkpoint, video_dir):
     assert rec.depth.shape == (6, 24, 32) and rec.video_size == (24, 32)
     ply = read_ply(out / "points.ply")
     assert len(ply["x"]) > 0 and "confidence" in ply
-    assert {p.name for p in (out / "colmap").iterdir()} == {"cameras.txt", "images.txt", "points3D.txt"}
+    assert {p.name for p in (out / "colmap").iterdir()} == {"cameras.txt", "images.txt", "points3D.txt", "images"}
+    assert len(list((out / "colmap" / "images").glob("frame_*.png"))) == 6
     assert len(list((out / "depth").glob("depth_*.png"))) == 6
     assert len(list(iio.imiter(out / "depth.mp4"))) == 6
     assert iio.imread(out / "trajectory.png").ndim == 3

@@ -124,6 +124,60 @@ def test_colmap_text_model(tmp_path):
     assert not any(p.name.endswith(".partial.txt") for p in (tmp_path / "colmap").iterdir())
 
 
+def test_colmap_folder_reads_in_pycolmap(tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    rng = np.random.default_rng(4)
+    rec = fake_reconstruction(rng)
+    video = rng.integers(0, 256, (3, 4, 5, 3)).astype(np.uint8)
+    write_colmap(tmp_path / "colmap", rec, video, max_points=20)
+    model = pycolmap.Reconstruction(str(tmp_path / "colmap"))
+    assert model.num_images() == 3 and model.num_points3D() == 20
+    for image in model.images.values():
+        t = int(image.name[6:11])
+        np.testing.assert_array_equal(np.asarray(_read_png(tmp_path / "colmap" / "images" / image.name)), video[t])
+        pose = image.cam_from_world() if callable(image.cam_from_world) else image.cam_from_world
+        np.testing.assert_allclose(pose.matrix(), rec.world_to_cam[t, :3], atol=1e-9)
+        cam = model.cameras[image.camera_id]
+        assert (cam.width, cam.height) == (5, 4)
+        np.testing.assert_allclose(cam.params, [50, 40, 2.5, 2])
+
+
+def _read_png(path):
+    from PIL import Image
+
+    return Image.open(path).convert("RGB")
+
+
+def test_rerun_into_a_folder_drops_the_old_marker_first(tmp_path, monkeypatch):
+    from d4rt.io import outputs
+
+    rec = fake_reconstruction(np.random.default_rng(5))
+    video = np.zeros((3, 4, 5, 3), np.uint8)
+    outputs.write_outputs(tmp_path, rec, video)
+    assert (tmp_path / "reconstruction.npz").is_file()
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(outputs, "write_png", broken)
+    with pytest.raises(OSError):
+        outputs.write_outputs(tmp_path, rec, video)
+    assert not (tmp_path / "reconstruction.npz").exists()  # the folder no longer looks complete
+
+
+def test_npz_without_optional_maps_and_float16_depth(tmp_path):
+    rec = fake_reconstruction(np.random.default_rng(6))
+    rec.normals = None
+    save_reconstruction(rec, tmp_path / "r.npz", depth_dtype="float16")
+    back = load_reconstruction(tmp_path / "r.npz")
+    assert back.normals is None and back.depth.dtype == np.float32
+    np.testing.assert_allclose(back.depth, rec.depth, rtol=1e-3)
+    with np.load(tmp_path / "r.npz") as z:
+        assert z["depth"].dtype == np.float16
+    with pytest.raises(ValueError, match="depth_dtype"):
+        save_reconstruction(rec, tmp_path / "x.npz", depth_dtype="int8")
+
+
 def test_tracks_npz_and_csv(tmp_path):
     rng = np.random.default_rng(4)
     n, T = 3, 4
