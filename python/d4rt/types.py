@@ -36,8 +36,11 @@ class Queries:
     def __getitem__(self, index) -> Queries:
         return Queries(*(getattr(self, f.name)[index] for f in fields(self)))
 
-    def to(self, device: torch.device | str) -> Queries:
-        return Queries(*(getattr(self, f.name).to(device) for f in fields(self)))
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> Queries:
+        return Queries(*(getattr(self, f.name).to(device, non_blocking=non_blocking) for f in fields(self)))
+
+    def pin_memory(self) -> Queries:
+        return Queries(*(getattr(self, f.name).pin_memory() for f in fields(self)))
 
     @staticmethod
     def cat(parts: list[Queries]) -> Queries:

@@ -82,7 +82,7 @@ class Clip:
                     f"Clip.{name} must have dtype {np.dtype(dtype).name} (kind {kinds!r}), "
                     f"got {value.dtype}"
                 )
-            if name == "masks" and value.size and (
+            if name == "masks" and value.dtype != np.int16 and value.size and (
                 value.min() < np.iinfo(np.int16).min or value.max() > np.iinfo(np.int16).max
             ):
                 raise ValueError("Clip.masks values must fit in int16")
@@ -196,6 +196,70 @@ class Clip:
             arrays = {n: data[n] for n in _ARRAY_FIELDS if n in data}
         return Clip(name=header["name"], source=header["source"], meta=header["meta"], **arrays)
 
+    def save_dir(self, path: str | Path) -> Path:
+        """Write a clip folder: ``header.json`` + one uncompressed ``<field>.npy`` per array,
+        so :meth:`load_dir` can memory-map it. Written under a temporary name and renamed,
+        so a folder that exists is complete."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".partial")
+        tmp.mkdir(parents=True, exist_ok=True)
+        for name in _ARRAY_FIELDS:
+            value = getattr(self, name)
+            if value is not None:
+                np.save(tmp / f"{name}.npy", value)
+        header = {"name": self.name, "source": self.source, "meta": self.meta, "format": 1,
+                  "shapes": clip_shapes(self)}
+        (tmp / CLIP_HEADER).write_text(json.dumps(header))
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load_dir(cls, path: str | Path, mmap: bool = True) -> Clip:
+        """Read a clip folder written by :meth:`save_dir`; arrays are memory-mapped (read
+        from disk only where indexed) unless ``mmap=False``."""
+        path = Path(path)
+        if not (path / CLIP_HEADER).is_file():
+            raise ValueError(f"Clip.load_dir: {str(path)!r} is not a clip folder (no {CLIP_HEADER})")
+        header = json.loads((path / CLIP_HEADER).read_text())
+        arrays = {n: np.load(path / f"{n}.npy", mmap_mode="r" if mmap else None, allow_pickle=False)
+                  for n in header["shapes"]}
+        return Clip(name=header["name"], source=header["source"], meta=header["meta"], **arrays)
+
     def clip_fields(self) -> dict[str, Any]:
         """The `Clip` fields as a dict (drops subclass extras)."""
         return {f.name: getattr(self, f.name) for f in fields(Clip)}
+
+
+CLIP_HEADER = "header.json"
+
+
+def clip_shapes(clip: Clip) -> dict[str, list[int]]:
+    """{field: shape} of a clip's arrays that are present."""
+    return {n: list(getattr(clip, n).shape) for n in _ARRAY_FIELDS if getattr(clip, n) is not None}
+
+
+def stored_shapes(path: str | Path) -> dict[str, list[int]]:
+    """{field: shape} of a saved clip (a ``.npz`` file or a clip folder) without reading
+    its arrays (only the headers)."""
+    import zipfile
+
+    path = Path(path)
+    if path.is_dir():
+        if not (path / CLIP_HEADER).is_file():
+            raise ValueError(f"{str(path)!r} is not a clip folder (no {CLIP_HEADER})")
+        return json.loads((path / CLIP_HEADER).read_text())["shapes"]
+    shapes = {}
+    try:
+        with zipfile.ZipFile(path) as z:
+            for member in z.namelist():
+                name = member.removesuffix(".npy")
+                if name in _ARRAY_FIELDS:
+                    with z.open(member) as f:
+                        fmt = np.lib.format
+                        read = fmt.read_array_header_1_0 if fmt.read_magic(f) == (1, 0) \
+                            else fmt.read_array_header_2_0
+                        shape = read(f)[0]
+                    shapes[name] = list(shape)
+    except (OSError, zipfile.BadZipFile, ValueError) as err:
+        raise ValueError(f"{str(path)!r} is not a d4rt clip .npz: {err}") from None
+    return shapes

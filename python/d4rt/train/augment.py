@@ -78,7 +78,7 @@ class View:
         out = []
         height, width = self.clip_size
         for t, (x0, y0, w, h) in zip(self.frames, self.boxes):
-            frame = torch.from_numpy(np.ascontiguousarray(video[t])).permute(2, 0, 1)[None].float() / 255
+            frame = torch.from_numpy(np.array(video[t])).permute(2, 0, 1)[None].float() / 255
             theta = torch.tensor([[[w / width, 0, (2 * x0 + w) / width - 1],
                                    [0, h / height, (2 * y0 + h) / height - 1]]], dtype=torch.float32)
             scale = max(w / self.size[1], h / self.size[0])

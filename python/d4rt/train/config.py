@@ -9,10 +9,27 @@ from pathlib import Path
 from d4rt.train.augment import AugmentConfig
 from d4rt.train.sampling import QueryConfig
 
+_SOURCE_KEYS = {"synthetic": {"kind", "weight", "config", "pool", "cache", "split"},
+                "clips": {"kind", "weight", "root", "cache", "static"}}
 
-def _check_source(source: dict) -> None:
-    if source.get("kind") not in ("synthetic", "clips"):
-        raise ValueError(f"data source kind must be 'synthetic' or 'clips', got {source!r}")
+
+def _check_source(source: dict, entry: str) -> None:
+    if not isinstance(source, dict) or source.get("kind") not in _SOURCE_KEYS:
+        raise ValueError(f"{entry}: kind must be 'synthetic' or 'clips', got {source!r}")
+    unknown = set(source) - _SOURCE_KEYS[source["kind"]]
+    if unknown:
+        raise ValueError(f"{entry}: unknown keys {sorted(unknown)} for a {source['kind']!r} source")
+    if source["kind"] == "clips" and "root" not in source:
+        raise ValueError(f"{entry}: a 'clips' source needs a 'root' folder")
+
+
+def _check_init(init: dict) -> None:
+    if not isinstance(init, dict) or init.get("encoder") != "videomae" or "path" not in init:
+        raise ValueError(f"TrainConfig.init must be {{'encoder': 'videomae', 'path': checkpoint, "
+                         f"...}}, got {init!r}")
+    unknown = set(init) - {"encoder", "path", "trust_pickle"}
+    if unknown:
+        raise ValueError(f"TrainConfig.init: unknown options {sorted(unknown)}")
 
 
 @dataclass
@@ -25,6 +42,10 @@ class TrainConfig:
     data: mixture of sources, each {"kind": "synthetic", "weight": w, "config": {...
       SyntheticConfig fields}, "pool": clips kept in memory} or {"kind": "clips",
       "weight": w, "root": folder of Clip .npz files}.
+    workers: processes that make batches ahead of the training step (0: in the training
+      process, when needed); the batches are the same for any value.
+    init: None, or {"encoder": "videomae", "path": checkpoint} to start the encoder from a
+      VideoMAE / VideoMAE-v2 checkpoint (d4rt.model.videomae) when the run starts fresh.
     validation: None (off) or {"every": N steps, "clips": n (default 8), "data": a source
       (default: the first synthetic one, its ``val`` split)}: held-out loss terms logged as
       ``val_loss_*`` every N steps and at the end.
@@ -55,6 +76,8 @@ class TrainConfig:
     overfit_batch: bool = False  # reuse step 0's batch every step (a sanity check)
     threads: int | None = None
     validation: dict | None = None
+    workers: int = 0
+    init: dict | None = None
 
     def __post_init__(self):
         if isinstance(self.augment_config, dict):
@@ -79,8 +102,12 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.view_size must be (height, width), got {self.view_size!r}")
         if not self.data:
             raise ValueError("TrainConfig.data must list at least one source")
-        for source in self.data:
-            _check_source(source)
+        for i, source in enumerate(self.data):
+            _check_source(source, f"TrainConfig.data[{i}]")
+        if not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 0:
+            raise ValueError(f"TrainConfig.workers must be an int >= 0, got {self.workers!r}")
+        if self.init is not None:
+            _check_init(self.init)
         if self.validation is not None:
             self.validation = {"clips": 8, **self.validation}
             unknown = set(self.validation) - {"every", "clips", "data"}
@@ -92,7 +119,7 @@ class TrainConfig:
                     raise ValueError(f"TrainConfig.validation['{name}'] must be a positive int, "
                                      f"got {value!r}")
             if "data" in self.validation:
-                _check_source(self.validation["data"])
+                _check_source(self.validation["data"], "TrainConfig.validation['data']")
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from d4rt.train.augment import photometric, sample_view
+from d4rt.train.depth_queries import sample_depth
 from d4rt.train.losses import Supervision
 from d4rt.train.sampling import sample_synthetic, sample_tracks
 from d4rt.types import Queries
@@ -92,26 +93,98 @@ class SyntheticSource(_IndexedSource):
         return self.size
 
 
-class ClipsSource(_IndexedSource):
-    """Clips saved as ``.npz`` (d4rt.data.Clip.save) in a folder, with trajectories."""
+TRACK_FIELDS = ("tracks_3d", "tracks_2d", "visibility", "world_to_cam")
+DEPTH_FIELDS = ("depth", "intrinsics", "world_to_cam")
+TRACK_SHARE = 0.5  # of the queries of a clip with both tracks and depth, the share on tracks
 
-    def __init__(self, root: str, cache: int = 64):
+
+def label_kinds(present) -> list[str]:
+    """Which labels a clip with these array fields can give: "tracks" and/or "depth"."""
+    present = set(present)
+    return [kind for kind, need in (("tracks", TRACK_FIELDS), ("depth", DEPTH_FIELDS))
+            if present.issuperset(need)]
+
+
+def check_clip_file(path: Path, entry: str) -> None:
+    """Raise a ValueError naming ``entry`` and the file when a saved clip cannot be trained
+    on: no tracks (tracks_3d, tracks_2d, visibility, world_to_cam) and no depth (depth,
+    intrinsics, world_to_cam), or depth/masks/normals whose size differs from the video."""
+    from d4rt.data.clip import stored_shapes
+
+    shapes = stored_shapes(path)
+    if not label_kinds(shapes):
+        raise ValueError(
+            f"{entry}: {path.name} has neither tracks ({', '.join(TRACK_FIELDS)}) nor depth "
+            f"({', '.join(DEPTH_FIELDS)}); it holds only {sorted(shapes)}")
+    frames = shapes.get("video", [0, 0, 0])[:3]
+    for name in ("depth", "masks", "normals"):
+        if name in shapes and shapes[name][:3] != frames:
+            raise ValueError(f"{entry}: {path.name}: {name} is {shapes[name][:3]} (T, H, W) but the "
+                             f"video is {frames}")
+
+
+class ClipsSource(_IndexedSource):
+    """Saved clips in a folder: ``.npz`` files (d4rt.data.Clip.save, decompressed into
+    memory on load, ``cache`` of them kept) and/or clip folders (Clip.save_dir, as written
+    by ``d4rt data prepare``: memory-mapped, so only the frames a view uses are read).
+
+    Every clip is checked on construction (headers only): it must carry tracks or depth
+    with intrinsics and poses, at the video's size. ``static`` overrides the clips'
+    ``meta["static"]`` (True: nothing moves, so depth labels any t_tgt).
+    """
+
+    def __init__(self, root: str, cache: int = 64, static: bool | None = None, entry: str = "clips"):
+        from d4rt.data.clip import CLIP_HEADER
+
+        folder = Path(root)
+        if not folder.is_dir():
+            raise ValueError(f"{entry}: root {str(root)!r} is not a folder")
+        self.paths = sorted(p for p in folder.iterdir()
+                            if p.suffix == ".npz" or (p / CLIP_HEADER).is_file())
+        if not self.paths:
+            raise ValueError(f"{entry}: no Clip .npz files or clip folders in {str(root)!r}")
+        for path in self.paths:
+            check_clip_file(path, entry)
+        self.static = static
+        self._get = lru_cache(maxsize=cache)(self._load)
+
+    def _load(self, j: int):
         from d4rt.data import Clip
 
-        self.paths = sorted(Path(root).glob("*.npz"))
-        if not self.paths:
-            raise FileNotFoundError(f"no Clip .npz files in {root}")
-        self._get = lru_cache(maxsize=cache)(lambda j: Clip.load(self.paths[j]))
+        path = self.paths[j]
+        clip = Clip.load_dir(path) if path.is_dir() else Clip.load(path)
+        if self.static is not None:
+            clip.meta["static"] = bool(self.static)
+        return clip
 
     def __len__(self) -> int:
         return len(self.paths)
 
 
-def build_source(spec: dict):
+def build_source(spec: dict, entry: str = "data source"):
     spec = dict(spec)
     kind = spec.pop("kind")
     spec.pop("weight", None)
-    return SyntheticSource(**spec) if kind == "synthetic" else ClipsSource(**spec)
+    return SyntheticSource(**spec) if kind == "synthetic" else ClipsSource(**spec, entry=entry)
+
+
+def label_queries(clip, view, queries, gen: torch.Generator):
+    """Queries and labels of a view: exact synthetic targets, else the clip's tracks and/or
+    its depth maps (a ``TRACK_SHARE`` of the queries on tracks when it has both)."""
+    if hasattr(clip, "targets"):
+        return sample_synthetic(clip, view, queries, gen)
+    present = [n for n in TRACK_FIELDS + DEPTH_FIELDS if getattr(clip, n) is not None]
+    kinds = label_kinds(present)
+    if kinds == ["tracks"]:
+        return sample_tracks(clip, view, queries, gen)
+    if kinds == ["depth"]:
+        return sample_depth(clip, view, queries, gen)
+    if not kinds:
+        raise ValueError(f"clip {clip.name!r} has neither tracks nor depth with intrinsics and poses")
+    n_tracks = int(round(TRACK_SHARE * queries.num_queries))
+    q1, s1 = sample_tracks(clip, view, queries, gen, num_queries=n_tracks)
+    q2, s2 = sample_depth(clip, view, queries, gen, num_queries=queries.num_queries - n_tracks)
+    return Queries.cat([q1, q2]), Supervision.cat([s1, s2])
 
 
 @dataclass
@@ -124,9 +197,14 @@ class Batch:
     queries: Queries
     sup: Supervision
 
-    def to(self, device) -> Batch:
-        return Batch(self.video.to(device), self.aspect.to(device), self.queries.to(device),
-                     self.sup.to(device))
+    def to(self, device, non_blocking: bool = False) -> Batch:
+        return Batch(*(x.to(device, non_blocking=non_blocking)
+                       for x in (self.video, self.aspect, self.queries, self.sup)))
+
+    def pin_memory(self) -> Batch:
+        """A copy in page-locked memory (DataLoader(pin_memory=True) calls this), so that
+        ``to(cuda, non_blocking=True)`` overlaps the copy with compute."""
+        return Batch(*(x.pin_memory() for x in (self.video, self.aspect, self.queries, self.sup)))
 
 
 def make_example(clip, config, rng: np.random.Generator, gen: torch.Generator, augment: bool):
@@ -138,8 +216,7 @@ def make_example(clip, config, rng: np.random.Generator, gen: torch.Generator, a
     video = view.render(clip.video)
     if augment:
         video = photometric(video, config.augment_config, rng)
-    sampler = sample_synthetic if hasattr(clip, "targets") else sample_tracks
-    queries, sup = sampler(clip, view, config.queries, gen)
+    queries, sup = label_queries(clip, view, config.queries, gen)
     return video, view.aspect_ratio, queries, sup
 
 
@@ -157,7 +234,7 @@ class TrainStream:
 
     def __init__(self, config):
         self.config = config
-        self.sources = [build_source(s) for s in config.data]
+        self.sources = [build_source(s, f"TrainConfig.data[{i}]") for i, s in enumerate(config.data)]
         w = np.array([float(s.get("weight", 1.0)) for s in config.data])
         if (w < 0).any() or w.sum() <= 0:
             raise ValueError(f"data source weights must be >= 0 with a positive sum, got {w.tolist()}")
@@ -174,6 +251,31 @@ class TrainStream:
         """This process's share of global step ``step``."""
         per_rank = self.config.batch_size // world_size
         return collate([self.sample(step, i) for i in range(rank * per_rank, (rank + 1) * per_rank)])
+
+    def batches(self, steps, rank: int = 0, world_size: int = 1, pin_memory: bool = False):
+        """An iterator over this process's batches of the global steps ``steps`` (in order).
+
+        With ``config.workers`` = 0 each batch is made when asked; with N > 0, N worker
+        processes make whole batches ahead of time (two each in flight). A batch is a pure
+        function of (seed, step), so both give exactly the same batches.
+        """
+        workers = self.config.workers
+        if workers == 0:
+            return (self.batch(step, rank, world_size) for step in steps)
+        return iter(torch.utils.data.DataLoader(
+            _StepBatches(self, rank, world_size), sampler=list(steps), batch_size=None,
+            num_workers=workers, pin_memory=pin_memory, prefetch_factor=2,
+            generator=torch.Generator().manual_seed(0)))  # keeps the global torch RNG untouched
+
+
+class _StepBatches(torch.utils.data.Dataset):
+    """Item ``step`` = this process's batch of global step ``step``."""
+
+    def __init__(self, stream: TrainStream, rank: int, world_size: int):
+        self.stream, self.rank, self.world_size = stream, rank, world_size
+
+    def __getitem__(self, step: int) -> Batch:
+        return self.stream.batch(int(step), self.rank, self.world_size)
 
 
 def validation_spec(config) -> dict:
@@ -198,7 +300,7 @@ class ValidationSet:
     clips of :func:`validation_spec`, unaugmented views, queries from a fixed seed."""
 
     def __init__(self, config):
-        source = build_source(validation_spec(config))
+        source = build_source(validation_spec(config), "TrainConfig.validation['data']")
         count = min(config.validation["clips"], len(source))
         self.examples = []
         for j in range(count):

@@ -59,8 +59,18 @@ class Supervision:
         return Supervision(**{f.name: torch.stack([getattr(s, f.name) for s in items])
                               for f in fields(Supervision)})
 
-    def to(self, device) -> Supervision:
-        return Supervision(**{f.name: getattr(self, f.name).to(device) for f in fields(Supervision)})
+    @staticmethod
+    def cat(items: list[Supervision]) -> Supervision:
+        """Concatenate the labels of one sample's query sets, each (M_i, ...)."""
+        return Supervision(**{f.name: torch.cat([getattr(s, f.name) for s in items])
+                              for f in fields(Supervision)})
+
+    def to(self, device, non_blocking: bool = False) -> Supervision:
+        return Supervision(**{f.name: getattr(self, f.name).to(device, non_blocking=non_blocking)
+                              for f in fields(Supervision)})
+
+    def pin_memory(self) -> Supervision:
+        return Supervision(**{f.name: getattr(self, f.name).pin_memory() for f in fields(Supervision)})
 
 
 def log_normalise(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -47,11 +47,15 @@ def boundary_mask(depth: np.ndarray, masks: np.ndarray | None, quantile: float) 
     return F.max_pool2d(edge[:, None].float(), 3, 1, 1)[:, 0] > 0
 
 
-def sample_times(n: int, num_frames: int, same_p: float, gen: torch.Generator):
+def sample_times(n: int, num_frames: int, same_p: float, gen: torch.Generator, static: bool = True):
+    """(t_src, t_tgt, t_cam), each (n,) uniform, with t_cam = t_tgt forced with probability
+    ``same_p``; ``static=False`` (labels only at t_tgt = t_src) sets t_tgt = t_src first."""
     t_src = torch.randint(0, num_frames, (n,), generator=gen)
     t_tgt = torch.randint(0, num_frames, (n,), generator=gen)
     t_cam = torch.randint(0, num_frames, (n,), generator=gen)
     same = torch.rand(n, generator=gen) < same_p
+    if not static:
+        t_tgt = t_src
     return t_src, t_tgt, torch.where(same, t_tgt, t_cam)
 
 
@@ -97,10 +101,11 @@ def _boundary_uv(clip, view: View, t_src: torch.Tensor, config: QueryConfig, gen
     return out
 
 
-def sample_tracks(clip, view: View, config: QueryConfig, gen: torch.Generator) -> tuple[Queries, Supervision]:
-    """Queries at ground-truth trajectories (clips from readers: tracks_3d world,
-    tracks_2d, visibility, world_to_cam). Query points are visible in their source frame
-    and inside the view; normals are not supervised."""
+def sample_tracks(clip, view: View, config: QueryConfig, gen: torch.Generator,
+                  num_queries: int | None = None) -> tuple[Queries, Supervision]:
+    """``num_queries`` (default ``config.num_queries``) queries at ground-truth trajectories
+    (clips from readers: tracks_3d world, tracks_2d, visibility, world_to_cam). Query points
+    are visible in their source frame and inside the view; normals are not supervised."""
     frames = torch.from_numpy(view.frames)
     tv = len(frames)
     vis = torch.from_numpy(clip.visibility)[:, frames]  # (N, Tv)
@@ -110,7 +115,7 @@ def sample_tracks(clip, view: View, config: QueryConfig, gen: torch.Generator) -
     ok = (vis & inside).nonzero()
     if len(ok) == 0:
         raise ValueError(f"clip {clip.name!r}: no visible track point inside the view")
-    n = config.num_queries
+    n = config.num_queries if num_queries is None else num_queries
     pick = ok[torch.randint(0, len(ok), (n,), generator=gen)]
     track, t_src = pick[:, 0], pick[:, 1]
     _, t_tgt, t_cam = sample_times(n, tv, config.same_target_camera_p, gen)

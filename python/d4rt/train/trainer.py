@@ -118,6 +118,13 @@ class Trainer:
         self.stream = TrainStream(config)
         self.validation = ValidationSet(config) if config.validation else None
         self.step, self.skipped = 0, 0
+        if config.init is not None and not (self.out / CHECKPOINT).exists():
+            from d4rt.model.videomae import load_videomae
+
+            report = load_videomae(self.model, config.init["path"],
+                                   trust_pickle=bool(config.init.get("trust_pickle", False)))
+            if self.rank == 0:
+                (self.out / "init_report.json").write_text(json.dumps(report.to_dict(), indent=1) + "\n")
         self._wrap()
         self.optimizer = torch.optim.AdamW(parameter_groups(self.module, config.weight_decay),
                                            lr=config.lr, betas=(0.9, 0.999))
@@ -221,12 +228,26 @@ class Trainer:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return nullcontext()
 
-    def train_step(self) -> dict:
+    def _batches(self):
+        """This process's batches from the current step on (step 0's again and again with
+        ``overfit_batch``), made by ``config.workers`` processes ahead of time when > 0."""
+        cfg = self.config
+        steps = [0] * (cfg.steps - self.step) if cfg.overfit_batch else range(self.step, cfg.steps)
+        return self.stream.batches(steps, self.rank, self.world_size,
+                                   pin_memory=self.device.type == "cuda")
+
+    def train_step(self, batch=None, data_s: float | None = None) -> dict:
+        """One optimiser step on ``batch`` (default: made now for the current step);
+        ``data_s`` is how long the caller waited for it."""
         cfg = self.config
         t0 = time.perf_counter()
-        data_step = 0 if cfg.overfit_batch else self.step
-        batch = self.stream.batch(data_step, self.rank, self.world_size).to(self.device)
+        if batch is None:
+            data_step = 0 if cfg.overfit_batch else self.step
+            batch = self.stream.batch(data_step, self.rank, self.world_size)
+        batch = batch.to(self.device, non_blocking=self.device.type == "cuda")
         t1 = time.perf_counter()
+        if data_s is not None:
+            t0 -= data_s
         self.model.train()
         with self._autocast():
             pred = self.model(batch.video, batch.queries, batch.aspect)
@@ -274,9 +295,12 @@ class Trainer:
         bar = tqdm(total=cfg.steps, initial=self.step, desc="training",
                    disable=not progress or self.rank != 0)
         log = open(self.out / "metrics.jsonl", "a") if self.rank == 0 else None
+        batches = self._batches()
         try:
             while self.step < cfg.steps:
-                metrics = self.train_step()
+                t0 = time.perf_counter()
+                batch = next(batches)
+                metrics = self.train_step(batch, time.perf_counter() - t0)
                 bar.update(1)
                 if self.step % cfg.log_every == 0 or self.step == cfg.steps:
                     bar.set_postfix(loss=f"{metrics['loss_total']:.4f}", lr=f"{metrics['lr']:.2e}")
