@@ -160,6 +160,15 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_data_prepare(args) -> int:
+    from d4rt.data.prepare import prepare
+
+    count = prepare(args.name, args.root, args.out, frames=args.frames, stride=args.stride, hop=args.hop,
+                    workers=args.workers, sequences=args.sequences, progress=not args.quiet)
+    print(f"wrote {count} clips to {args.out}")
+    return 0
+
+
 def cmd_convert(args) -> int:
     from d4rt.model import convert_opend4rt
 
@@ -217,6 +226,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="training config (JSON), e.g. configs/default_tiny.json")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
+
+    from d4rt.data.datasets import DATASETS
+
+    p = sub.add_parser("data", help="dataset tools")
+    data_sub = p.add_subparsers(dest="data_command", required=True, metavar="DATA_COMMAND")
+    p = data_sub.add_parser("prepare", help="cut a dataset (official layout) into clip folders for training; "
+                            "resumable, parallel")
+    p.add_argument("name", choices=sorted(DATASETS), help="dataset (layouts in docs/data.md)")
+    p.add_argument("root", help="the dataset's root folder as downloaded")
+    p.add_argument("out", help="output folder of clips (a 'clips' source root)")
+    p.add_argument("--frames", type=_positive, default=48, help="frames per clip (default 48)")
+    p.add_argument("--stride", type=_positive, default=1, help="take every STRIDE-th frame (default 1)")
+    p.add_argument("--hop", type=_positive, help="frames between clip starts (default: frames*stride)")
+    p.add_argument("--workers", type=_positive, default=1, help="processes (default 1)")
+    p.add_argument("--sequences", nargs="+", help="only these sequences (default: all)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_data_prepare)
 
     p = sub.add_parser("convert", help="convert a foreign checkpoint to d4rt's format")
     p.add_argument("format", choices=["opend4rt"], help="source format")

@@ -344,7 +344,7 @@ def list_dynamic_replica(root: str | Path, split: str = "valid") -> list[str]:
     return sorted({a["sequence_name"] for a in _dr_annotations(Path(root), split)})
 
 
-def _pytorch3d_camera(viewpoint: dict, H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+def pytorch3d_camera(viewpoint: dict, H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
     """OpenCV (K, world_to_cam) of a PyTorch3D camera (row-vector R, T; NDC intrinsics)."""
     R = np.asarray(viewpoint["R"], dtype=np.float64)
     T = np.asarray(viewpoint["T"], dtype=np.float64)
@@ -384,11 +384,11 @@ def read_dynamic_replica(root: str | Path, sequence: str, split: str = "valid",
     T, H, W = video.shape[:3]
     depth = K = w2c = None
     if all(a.get("depth") for a in frames):
-        depth = np.stack([_read_float16_png(base / a["depth"]["path"])
+        depth = np.stack([read_float16_png(base / a["depth"]["path"])
                           * float(a["depth"].get("scale_adjustment", 1.0)) for a in frames])
         depth[~np.isfinite(depth)] = 0.0
     if all(a.get("viewpoint") for a in frames):
-        cams = [_pytorch3d_camera(a["viewpoint"], H, W) for a in frames]
+        cams = [pytorch3d_camera(a["viewpoint"], H, W) for a in frames]
         K, w2c = np.stack([c[0] for c in cams]), np.stack([c[1] for c in cams])
     tracks = {}
     if all(a.get("trajectories") for a in frames):
@@ -406,7 +406,8 @@ def read_dynamic_replica(root: str | Path, sequence: str, split: str = "valid",
                 source="dynamic_replica", meta={"split": split, "camera": camera}, **tracks)
 
 
-def _read_float16_png(path: Path) -> np.ndarray:
+def read_float16_png(path: Path) -> np.ndarray:
+    """(H, W) float32 of a 16-bit png holding float16 bits (Dynamic Replica / CO3D depth)."""
     with Image.open(path) as im:
         raw = np.asarray(im).astype(np.uint16)
     return raw.view(np.float16).astype(np.float32)

@@ -1,0 +1,247 @@
+"""Dataset readers (d4rt.data.datasets): each format written byte-exactly as the dataset
+ships it, read back, and the conventions (units, axes, invalid depth) checked; the
+`d4rt data prepare` command (resumable)."""
+
+import gzip
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from d4rt.data.datasets import blendedmvs, co3d, dataset, mvs_synth, scannet, scannetpp, tartanair, vkitti2
+from d4rt.data.datasets.common import NoFrames, quaternion_matrix, read_exr, read_pfm, write_exr, write_pfm
+from d4rt.data.prepare import prepare
+from d4rt.data.readers import write_float16_png
+
+RNG = np.random.default_rng(0)
+
+
+def rgb(h, w):
+    return RNG.integers(0, 255, (h, w, 3), dtype=np.uint8)
+
+
+def save_png(path, image):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(image).save(path)
+
+
+def pose(seed):
+    r = np.random.default_rng(seed)
+    q = r.normal(size=4)
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = quaternion_matrix(q / np.linalg.norm(q)), r.normal(size=3)
+    return m
+
+
+def test_quaternion_convention():
+    s = np.sqrt(0.5)
+    np.testing.assert_allclose(quaternion_matrix([0, 0, s, s]) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+
+
+def test_pfm_and_exr_round_trip(tmp_path):
+    d = RNG.random((5, 7)).astype(np.float32)
+    write_pfm(tmp_path / "d.pfm", d)
+    assert (tmp_path / "d.pfm").read_bytes().startswith(b"Pf\n7 5\n-1\n")
+    assert np.array_equal(read_pfm(tmp_path / "d.pfm"), d)
+    big = (tmp_path / "b.pfm")
+    big.write_bytes(b"Pf\n2 1\n1.0\n" + np.array([1.5, 2.5], ">f4").tobytes())  # big-endian, bottom row first
+    assert read_pfm(big).tolist() == [[1.5, 2.5]]
+    d[0, 0] = np.inf
+    write_exr(tmp_path / "d.exr", d)
+    assert np.array_equal(read_exr(tmp_path / "d.exr"), d)
+
+
+def write_tartanair(root, n=4):
+    seq = root / "office" / "Easy" / "P000"
+    lines = []
+    for i in range(n):
+        save_png(seq / "image_left" / f"{i:06d}_left.png", rgb(480, 640))
+        depth = np.full((480, 640), 2.0 + i, np.float32)
+        depth[0, 0] = 1e4  # the sky sphere
+        (seq / "depth_left").mkdir(exist_ok=True)
+        np.save(seq / "depth_left" / f"{i:06d}_left_depth.npy", depth)
+        yaw = np.pi / 2 * i  # NED: rotating about z (down) turns north (x) to east (y)
+        lines.append(f"0 -1 0 0 0 {np.sin(yaw / 2)} {np.cos(yaw / 2)}")  # tx ty tz qx qy qz qw
+    (seq / "pose_left.txt").write_text("\n".join(lines) + "\n")
+    return "office/Easy/P000"
+
+
+def test_tartanair(tmp_path):
+    seq = write_tartanair(tmp_path)
+    assert tartanair.list_sequences(tmp_path) == [seq]
+    clip = tartanair.read(tmp_path, seq, start=0, stride=1, stop=2)
+    assert clip.num_frames == 2 and clip.meta["static"] and clip.depth[0, 0, 0] == 0  # sky masked
+    assert clip.depth[1, 5, 5] == 3.0 and np.allclose(clip.intrinsics[0], [[320, 0, 320], [0, 320, 240], [0, 0, 1]])
+    # the optical axis (OpenCV +z) at depth d sees the NED world point position + d * forward
+    c2w = clip.cam_to_world
+    np.testing.assert_allclose(c2w[0] @ [0, 0, 2, 1], [2, -1, 0, 1], atol=1e-12)  # facing north (+x)
+    np.testing.assert_allclose(c2w[1] @ [0, 0, 3, 1], [0, 2, 0, 1], atol=1e-12)  # yawed to east (+y)
+    np.testing.assert_allclose(c2w[0] @ [1, 0, 0, 1], [0, 0, 0, 1], atol=1e-12)  # image right = east
+    np.testing.assert_allclose(c2w[0] @ [0, 1, 0, 1], [0, -1, 1, 1], atol=1e-12)  # image down = down
+    with pytest.raises(NoFrames):
+        tartanair.read(tmp_path, seq, start=9)
+
+
+def test_vkitti2(tmp_path):
+    scene = tmp_path / "Scene01" / "clone"
+    (scene / "frames").mkdir(parents=True)
+    intr, extr = ["frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]"], [
+        "frame cameraID r1,1 r1,2 r1,3 t1 r2,1 r2,2 r2,3 t2 r3,1 r3,2 r3,3 t3 0 0 0 1"]
+    depth_cm = RNG.integers(1, 60000, (3, 12, 20)).astype(np.uint16)
+    depth_cm[:, 0, :4] = 65535
+    for i in range(3):
+        for cam in (0, 1):
+            save_png(scene / "frames" / "rgb" / f"Camera_{cam}" / f"rgb_{i:05d}.jpg", rgb(12, 20))
+            save_png(scene / "frames" / "depth" / f"Camera_{cam}" / f"depth_{i:05d}.png", depth_cm[i])
+            intr.append(f"{i} {cam} 725.0087 725.0087 620.5 187.{cam}")
+            extr.append(f"{i} {cam} " + " ".join(f"{v:.6f}" for v in pose(10 * i + cam).reshape(-1)))
+    (scene / "intrinsic.txt").write_text("\n".join(intr) + "\n")
+    (scene / "extrinsic.txt").write_text("\n".join(extr) + "\n")
+    assert vkitti2.list_sequences(tmp_path) == ["Scene01/clone/Camera_0", "Scene01/clone/Camera_1"]
+    clip = vkitti2.read(tmp_path, "Scene01/clone/Camera_1", start=1)
+    assert clip.num_frames == 2 and not clip.meta["static"]
+    np.testing.assert_allclose(clip.depth[0][1:], depth_cm[1][1:] / 100.0, rtol=1e-6)
+    assert (clip.depth[:, 0, :4] == 0).all()
+    np.testing.assert_allclose(clip.intrinsics[1], [[725.0087, 0, 620.5], [0, 725.0087, 187.1], [0, 0, 1]])
+    np.testing.assert_allclose(clip.world_to_cam[1], np.round(pose(21), 6))
+
+
+def test_co3d(tmp_path):
+    entries = []
+    seq = tmp_path / "apple" / "110_1_2"
+    depth = RNG.uniform(1, 5, (2, 8, 10)).astype(np.float16).astype(np.float32)
+    for i in range(2):
+        name = f"frame{i + 1:06d}"
+        save_png(seq / "images" / f"{name}.jpg", rgb(8, 10))
+        (seq / "depths").mkdir(exist_ok=True)
+        write_float16_png(seq / "depths" / f"{name}.jpg.geometric.png", depth[i])
+        mask = np.full((8, 10), 255, np.uint8)
+        mask[0] = 0
+        save_png(seq / "depth_masks" / f"{name}.png", mask)
+        entries.append({"sequence_name": "110_1_2", "frame_number": i + 1,
+                        "image": {"path": f"apple/110_1_2/images/{name}.jpg", "size": [8, 10]},
+                        "depth": {"path": f"apple/110_1_2/depths/{name}.jpg.geometric.png",
+                                  "scale_adjustment": 2.0, "mask_path": f"apple/110_1_2/depth_masks/{name}.png"},
+                        "viewpoint": {"R": np.eye(3).tolist(), "T": [0, 0, 3.0], "focal_length": [2.0, 2.0],
+                                      "principal_point": [0.0, 0.0], "intrinsics_format": "ndc_isotropic"}})
+    with gzip.open(tmp_path / "apple" / "frame_annotations.jgz", "wt") as f:
+        json.dump(entries[::-1], f)
+    assert co3d.list_sequences(tmp_path) == ["apple/110_1_2"]
+    clip = co3d.read(tmp_path, "apple/110_1_2")
+    np.testing.assert_allclose(clip.depth[:, 1:], 2 * depth[:, 1:])
+    assert (clip.depth[:, 0] == 0).all() and clip.meta["frames"] == [1, 2] and clip.meta["static"]
+    np.testing.assert_allclose(clip.intrinsics[0], [[8, 0, 5], [0, 8, 4], [0, 0, 1]])  # f·min(H,W)/2
+    expected = np.diag([-1.0, -1, 1, 1])  # PyTorch3D x left, y up -> OpenCV x right, y down
+    expected[2, 3] = 3.0
+    np.testing.assert_allclose(clip.world_to_cam[0], expected)
+
+
+def test_blendedmvs(tmp_path):
+    scan = tmp_path / "5a3ca9cb270f0e3f14d0eddb"
+    depth = RNG.uniform(100, 200, (3, 6, 8)).astype(np.float32)
+    depth[:, 0, 0] = 0
+    for i in range(3):
+        save_png(scan / "blended_images" / f"{i:08d}.jpg", rgb(6, 8))
+        save_png(scan / "blended_images" / f"{i:08d}_masked.jpg", rgb(6, 8))
+        (scan / "rendered_depth_maps").mkdir(exist_ok=True)
+        write_pfm(scan / "rendered_depth_maps" / f"{i:08d}.pfm", depth[i])
+        (scan / "cams").mkdir(exist_ok=True)
+        e = "\n".join(" ".join(f"{v}" for v in row) for row in pose(i))
+        (scan / "cams" / f"{i:08d}_cam.txt").write_text(
+            f"extrinsic\n{e}\n\nintrinsic\n600.5 0 400\n0 601 300\n0 0 1\n\n425.0 2.5 128 745.0\n")
+    assert blendedmvs.list_sequences(tmp_path) == [scan.name]
+    clip = blendedmvs.read(tmp_path, scan.name, stride=2)
+    assert clip.meta["frames"] == ["00000000", "00000002"] and clip.meta["static"]
+    assert np.array_equal(clip.depth, depth[::2])
+    np.testing.assert_allclose(clip.world_to_cam[1], pose(2))
+    assert clip.intrinsics[0, 0, 0] == 600.5 and clip.intrinsics[0, 1, 2] == 300
+
+
+def test_scannet(tmp_path):
+    scene = tmp_path / "scene0000_00"
+    depth_mm = RNG.integers(0, 5000, (3, 48, 64)).astype(np.uint16)
+    for i in range(3):
+        save_png(scene / "color" / f"{i}.jpg", rgb(97, 130))
+        save_png(scene / "depth" / f"{i}.png", depth_mm[i])
+        (scene / "pose").mkdir(exist_ok=True)
+        p = pose(i) if i != 1 else np.full((4, 4), -np.inf)
+        np.savetxt(scene / "pose" / f"{i}.txt", p)
+    (scene / "intrinsic").mkdir()
+    k = np.array([[57.7, 0, 31.9, 0], [0, 57.8, 23.6, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    np.savetxt(scene / "intrinsic" / "intrinsic_depth.txt", k)
+    assert scannet.list_sequences(tmp_path) == ["scene0000_00"]
+    clip = scannet.read(tmp_path, "scene0000_00")
+    assert clip.meta["frames"] == [0, 2] and clip.meta["dropped"] == [1] and clip.video.shape == (2, 48, 64, 3)
+    np.testing.assert_allclose(clip.depth, depth_mm[[0, 2]] / 1000.0, rtol=1e-6)
+    np.testing.assert_allclose(clip.cam_to_world[1], pose(2), atol=1e-9)
+    np.testing.assert_allclose(clip.intrinsics[0], k[:3, :3])
+
+
+def test_mvs_synth(tmp_path):
+    seq = tmp_path / "0000"
+    depth = RNG.uniform(1, 50, (2, 6, 9)).astype(np.float32)
+    depth[:, 0, 0] = np.inf
+    for i in range(2):
+        save_png(seq / "images" / f"{i:04d}.png", rgb(6, 9))
+        (seq / "depths").mkdir(exist_ok=True)
+        write_exr(seq / "depths" / f"{i:04d}.exr", depth[i])
+        (seq / "poses").mkdir(exist_ok=True)
+        (seq / "poses" / f"{i:04d}.json").write_text(json.dumps(
+            {"extrinsic": pose(i).tolist(), "f_x": 5.5, "f_y": 5.25, "c_x": 4.5, "c_y": 3.0}))
+    clip = mvs_synth.read(tmp_path, mvs_synth.list_sequences(tmp_path)[0])
+    assert clip.depth[0, 0, 0] == 0 and np.array_equal(clip.depth[:, 1:], depth[:, 1:])
+    np.testing.assert_allclose(clip.world_to_cam[1], pose(1))
+    np.testing.assert_allclose(clip.intrinsics[0], [[5.5, 0, 4.5], [0, 5.25, 3], [0, 0, 1]])
+
+
+def test_scannetpp_iphone(tmp_path):
+    iphone = tmp_path / "data" / "0a5c013435" / "iphone"
+    depth_mm = RNG.integers(100, 4000, (2, 15, 20)).astype(np.uint16)
+    lines = ["# Image list with two lines of data per image:"]
+    for i in range(2):
+        save_png(iphone / "rgb" / f"frame_{i * 10:06d}.jpg", rgb(30, 40))
+        save_png(iphone / "depth" / f"frame_{i * 10:06d}.png", depth_mm[i])
+        q = np.random.default_rng(i).normal(size=4)
+        q /= np.linalg.norm(q)
+        lines += [f"{i + 1} {q[3]} {q[0]} {q[1]} {q[2]} 0.5 -0.25 {i} 1 video/frame_{i * 10:06d}.jpg", ""]
+    (iphone / "colmap").mkdir()
+    (iphone / "colmap" / "images.txt").write_text("\n".join(lines) + "\n")
+    (iphone / "colmap" / "cameras.txt").write_text("# Camera list\n1 PINHOLE 40 30 32.0 31.0 20.0 15.0\n")
+    assert scannetpp.list_sequences(tmp_path) == ["0a5c013435"]
+    clip = scannetpp.read(tmp_path, "0a5c013435")
+    assert clip.video.shape == (2, 15, 20, 3) and clip.meta["static"]
+    np.testing.assert_allclose(clip.intrinsics[0], [[16, 0, 10], [0, 15.5, 7.5], [0, 0, 1]])
+    np.testing.assert_allclose(clip.depth, depth_mm / 1000.0, rtol=1e-6)
+    q = np.random.default_rng(1).normal(size=4)
+    np.testing.assert_allclose(clip.world_to_cam[1][:3, :3], quaternion_matrix(q / np.linalg.norm(q)))
+    np.testing.assert_allclose(clip.world_to_cam[1][:3, 3], [0.5, -0.25, 1])
+
+
+def test_bad_layouts_are_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="unknown dataset 'kitti'"):
+        dataset("kitti")
+    with pytest.raises(ValueError, match="missing TartanAir pose file"):
+        tartanair.read(tmp_path, "office/Easy/P001")
+    seq = write_tartanair(tmp_path, n=2)
+    np.save(tmp_path / seq / "depth_left" / "000001_left_depth.npy", np.ones((10, 10), np.float32))
+    with pytest.raises(ValueError, match="frame 1 is 640x480 but its depth map is 10x10"):
+        tartanair.read(tmp_path, seq)
+    with pytest.raises(ValueError, match="no vkitti2 sequences"):
+        prepare("vkitti2", tmp_path, tmp_path / "out", progress=False)
+
+
+def test_prepare_is_resumable_and_parallel(tmp_path):
+    from d4rt.data import Clip
+
+    seq = write_tartanair(tmp_path / "tartanair", n=5)
+    out = tmp_path / "clips"
+    assert prepare("tartanair", tmp_path / "tartanair", out, frames=2, progress=False) == 2  # 5 frames: 2 clips
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["office__Easy__P000__000000", "office__Easy__P000__000002"]
+    assert prepare("tartanair", tmp_path / "tartanair", out, frames=2, workers=2, progress=False) == 0
+    (out / names[1]).rename(out / "moved")  # a missing clip is redone, in 2 processes
+    assert prepare("tartanair", tmp_path / "tartanair", out, frames=2, workers=2, progress=False) == 1
+    clip = Clip.load_dir(out / names[1])
+    direct = tartanair.read(tmp_path / "tartanair", seq, start=2, stop=4)
+    assert np.array_equal(clip.video, direct.video) and np.array_equal(clip.world_to_cam, direct.world_to_cam)
