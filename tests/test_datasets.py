@@ -245,3 +245,17 @@ def test_prepare_is_resumable_and_parallel(tmp_path):
     clip = Clip.load_dir(out / names[1])
     direct = tartanair.read(tmp_path / "tartanair", seq, start=2, stop=4)
     assert np.array_equal(clip.video, direct.video) and np.array_equal(clip.world_to_cam, direct.world_to_cam)
+
+
+def test_paper_mixture_config_parses():
+    from pathlib import Path
+
+    from d4rt.data.datasets import DATASETS
+    from d4rt.train import TrainConfig
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "paper_mixture.json"
+    cfg = TrainConfig.load(path)
+    assert cfg.view_frames == 48 and cfg.view_size == (256, 256) and cfg.queries.num_queries == 2048
+    assert cfg.model["preset"] == "giant" and cfg.fsdp and cfg.init["encoder"] == "videomae"
+    prepared = {Path(s["root"]).name for s in cfg.data if s["kind"] == "clips"}
+    assert prepared == set(DATASETS)
