@@ -79,10 +79,20 @@ def test_track_points_and_all(tmp_path, checkpoint, video_dir, capsys):
     (["export", "/no/such/folder", "--format", "ply"], "no reconstruction"),
     (["reconstruct", "VIDEO", "-o", "x", "--model", "/no/such/ckpt"], "/no/such/ckpt"),
     (["reconstruct", "VIDEO", "-o", "x", "--chunk-length", "3"], "chunk_length"),
+    (["reconstruct", "VIDEO", "-o", "x", "--device", "tpu"], "device must be"),
+    (["reconstruct", "VIDEO", "-o", "x", "--resolution", "999x999"], "larger than the video"),
+    (["reconstruct", "CORRUPT", "-o", "x"], "not a readable video file"),
+    (["reconstruct", "EMPTY", "-o", "x"], "the file is empty"),
+    pytest.param(["reconstruct", "VIDEO", "-o", "x", "--device", "cuda"], "CUDA is not available",
+                 marks=pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU is here")),
 ])
 def test_errors_exit_non_zero_with_one_line(argv, message, video_dir, tmp_path, capsys, checkpoint):
     """Bad input fails fast (before any reconstruction) with one clear line."""
-    argv = [str(video_dir) if a == "VIDEO" else str(tmp_path / a) if a == "x" else a for a in argv]
+    (tmp_path / "corrupt.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(range(256)) * 4)
+    (tmp_path / "empty.mp4").write_bytes(b"")
+    named = {"VIDEO": str(video_dir), "CORRUPT": str(tmp_path / "corrupt.mp4"),
+             "EMPTY": str(tmp_path / "empty.mp4"), "x": str(tmp_path / "x")}
+    argv = [named.get(a, a) for a in argv]
     if "--model" not in argv and argv[0] != "export":
         argv += ["--model", str(checkpoint)]
     assert main(argv) != 0
@@ -91,7 +101,9 @@ def test_errors_exit_non_zero_with_one_line(argv, message, video_dir, tmp_path, 
 
 
 @pytest.mark.parametrize("argv", [["track", "v", "-o", "x"], ["track", "v", "-o", "x", "--all", "--points", "0,1,1"],
-                                  ["reconstruct", "v", "-o", "x", "--track-grid", "0"]])
+                                  ["reconstruct", "v", "-o", "x", "--track-grid", "0"],
+                                  ["reconstruct", "v", "-o", "x", "--outputs", "depth,colour"],
+                                  ["reconstruct", "v", "-o", "x", "--resolution", "full"]])
 def test_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(argv)

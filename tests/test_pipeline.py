@@ -8,6 +8,7 @@ import torch
 from d4rt.data.synthetic import SyntheticConfig, generate
 from d4rt.pipeline import plan_chunks, reconstruct
 from d4rt.pipeline.cameras import invert_rigid
+from d4rt.pipeline.maps import MAP_OUTPUTS
 from d4rt.pipeline.oracle import OracleModel
 
 
@@ -223,3 +224,88 @@ def test_real_model_any_frame_count_and_chunks(random_model):
             reconstruct(clip.video, random_model, chunk_length=bad, progress=False)
     with pytest.raises(ValueError, match="overlap"):
         reconstruct(clip.video, random_model, overlap=8, progress=False)
+
+
+DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(),
+                                                               reason="no CUDA device"))]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_every_device_gives_host_arrays(random_model, device):
+    import copy
+
+    clip = generate(SyntheticConfig(num_frames=6, height=24, width=32, num_tracks=8), seed=5)
+    model = copy.deepcopy(random_model)
+    rec = reconstruct(clip.video, model, device=device, resolution=(12, 16), progress=False)
+    assert model.device.type == device
+    for name in ("depth", "confidence", "points", "intrinsics", "world_to_cam"):
+        value = getattr(rec, name)
+        assert isinstance(value, np.ndarray) and np.isfinite(value).all(), name
+    assert rec.normals is None  # not asked for by default
+    assert isinstance(rec.track([[0, 3.0, 4.0]]).points_cam, np.ndarray)
+
+
+def test_default_grid_is_tied_to_the_model_input():
+    from d4rt.pipeline.maps import map_grid
+
+    assert map_grid((720, 1296), None, 128) == (142, 256)  # aspect kept, long side 2 x 128
+    assert map_grid((1080, 1920), None, 256) == (288, 512)
+    assert map_grid((96, 128), None, 128) == (96, 128)  # never above the video
+    assert map_grid((96, 128), None, None) == (96, 128)  # no input size (oracle): original
+    assert map_grid((720, 1296), "original", 128) == (720, 1296)
+    assert map_grid((720, 1296), (36, 64), 128) == (36, 64)
+    for bad, match in [("full", "'original'"), ((0, 5), "positive"), ((2.5, 4), "positive"),
+                       ((4,), "positive"), ((800, 64), "larger than the video")]:
+        with pytest.raises(ValueError, match=match):
+            map_grid((720, 1296), bad, 128)
+
+
+def test_only_the_maps_asked_for_are_decoded(clip, rec):
+    model = OracleModel(clip)
+    depth_only = reconstruct(clip.video, model, outputs=("depth",), progress=False)
+    cameras = 2 * 8 * 16 * 16
+    assert model.queries_decoded == cameras + 8 * 40 * 56  # own-camera queries only
+    assert depth_only.points is None and depth_only.confidence is None
+    np.testing.assert_array_equal(depth_only.depth, rec.depth)
+    model.queries_decoded = 0
+    points_only = reconstruct(clip.video, model, outputs="points", progress=False)
+    assert model.queries_decoded == cameras + 8 * 40 * 56 and points_only.depth is None
+    np.testing.assert_array_equal(points_only.points, rec.points)
+    with_normals = reconstruct(clip.video, OracleModel(clip), outputs=MAP_OUTPUTS, progress=False)
+    assert with_normals.normals.shape == (8, 40, 56, 3)
+    with pytest.raises(ValueError, match="outputs must name"):
+        reconstruct(clip.video, model, outputs=("depth", "colour"), progress=False)
+    with pytest.raises(ValueError, match="outputs must name"):
+        reconstruct(clip.video, model, outputs=(), progress=False)
+
+
+def test_streamed_batches_land_in_place(clip, rec, monkeypatch):
+    """Tiny decode steps (queries split mid-row, mid-frame) give the same maps."""
+    from d4rt.pipeline import decoding
+
+    monkeypatch.setattr(decoding, "STREAM_STEP", 97)
+    small = reconstruct(clip.video, OracleModel(clip), outputs=MAP_OUTPUTS, progress=False)
+    np.testing.assert_array_equal(small.depth, rec.depth)
+    np.testing.assert_array_equal(small.points, rec.points)
+    np.testing.assert_array_equal(small.confidence, rec.confidence)
+
+
+def test_long_video_maps_stream_into_one_array_per_map():
+    """Chunked: every frame's maps written once, aligned to the ground truth."""
+    clip = generate(SyntheticConfig(num_frames=20, height=24, width=32, num_tracks=8), seed=2)
+    model = OracleModel(clip, max_frames=8, chunk_scale=lambda start: 1.0 + 0.1 * start)
+    rec = reconstruct(clip.video, model, overlap=3, outputs=("depth", "points"), progress=False)
+    assert rec.confidence is None and rec.points.dtype == np.float32
+    np.testing.assert_allclose(rec.depth, clip.depth, rtol=1e-4)
+    for t in (0, 9, 19):
+        expected = unproject(clip.depth[t], clip.intrinsics[t], clip.cam_to_world[t])
+        np.testing.assert_allclose(rec.points[t], expected, atol=1e-3)
+
+
+def test_bad_devices(clip):
+    for bad in ("tpu", "cuda:x", 3):
+        with pytest.raises(ValueError, match="device must be"):
+            reconstruct(clip.video, OracleModel(clip), device=bad, progress=False)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="CUDA is not available"):
+            reconstruct(clip.video, OracleModel(clip), device="cuda", progress=False)

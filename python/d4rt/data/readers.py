@@ -95,6 +95,8 @@ def read_video(path: str | Path, stride: int = 1, max_frames: int | None = None)
 def _read_video_file(path: Path, stride: int, max_frames: int | None) -> list[np.ndarray]:
     import imageio.v3 as iio
 
+    if path.stat().st_size == 0:
+        raise ValueError(f"cannot read video {str(path)!r}: the file is empty (0 bytes)")
     frames: list[np.ndarray] = []
     try:
         for i, frame in enumerate(iio.imiter(path)):
@@ -105,8 +107,9 @@ def _read_video_file(path: Path, stride: int, max_frames: int | None) -> list[np
                 if frame.ndim == 2:
                     frame = np.repeat(frame[..., None], 3, -1)
                 frames.append(np.ascontiguousarray(frame[..., :3]).astype(np.uint8))
-    except Exception as err:  # imageio raises many types for broken files
-        raise ValueError(f"cannot read video {str(path)!r}: {err}") from None
+    except Exception as err:  # imageio raises many types (and ffmpeg's whole log) for broken files
+        reason = next((line.strip() for line in str(err).splitlines() if line.strip()), type(err).__name__)
+        raise ValueError(f"cannot read video {str(path)!r}: not a readable video file ({reason})") from None
     if not frames:
         raise ValueError(f"video {str(path)!r} holds no frames")
     return frames

@@ -110,12 +110,13 @@ def prepare_model(model, device, autocast):
     """(model on its device, autocast flag): the embedded default when ``model`` is None;
     ``device`` None keeps a given model where it is (the default model: CUDA if available);
     ``autocast`` None picks bf16 where the device runs it fast (d4rt.device.default_autocast)."""
+    target = resolve_device(device) if device is not None else None  # validated up front
     if model is None:
         from d4rt.weights import load_default
 
-        model = load_default(resolve_device(device))
-    elif device is not None and hasattr(model, "to"):
-        model = model.to(resolve_device(device))
+        model = load_default(target)
+    elif target is not None and hasattr(model, "to"):
+        model = model.to(target)
     where = getattr(model, "device", None)
     if autocast is None:
         autocast = default_autocast(where) if where is not None else True
