@@ -89,7 +89,10 @@ def read_video(path: str | Path, stride: int = 1, max_frames: int | None = None)
     shapes = {f.shape for f in frames}
     if len(shapes) != 1:
         raise ValueError(f"frames of {str(path)!r} differ in size: {sorted(shapes)}")
-    return np.stack(frames)
+    video = np.empty((len(frames), *frames[0].shape), frames[0].dtype)
+    for i in range(len(frames)):  # frame by frame, releasing each: peak ≈ one video, not two
+        video[i], frames[i] = frames[i], None
+    return video
 
 
 def _read_video_file(path: Path, stride: int, max_frames: int | None) -> list[np.ndarray]:
