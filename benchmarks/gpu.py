@@ -46,26 +46,29 @@ def bf16_peak(n: int = 8192) -> float:
     return 2 * n**3 / sync_time(lambda: a @ b, 10)
 
 
+def network_row(preset: str, frames: int, max_frames: int, queries: int, repeats: int, peak: float) -> str:
+    """One table row: encoder ms and decoder queries/s of ``preset`` on ``frames`` frames."""
+    cfg = D4RTConfig.preset(preset, max_frames=max_frames)
+    model = D4RT(cfg).to("cuda").eval()
+    video = torch.rand(frames, cfg.image_size, cfg.image_size, 3, device="cuda")
+    enc_s = sync_time(lambda: model.encode(video, autocast=True), repeats)
+    scene = model.encode(video, autocast=True)
+    g = torch.Generator().manual_seed(0)
+    q = Queries(torch.rand(queries, 2, generator=g),
+                *(torch.randint(0, frames, (queries,), generator=g) for _ in range(3)))
+    dec_s = sync_time(lambda: model.decode(scene, q, batch_size=queries, autocast=True), repeats)
+    enc_pct = 100 * flops_per_clip(cfg, frames) / enc_s / peak
+    dec_pct = 100 * queries * flops_per_query(cfg, scene.F.shape[1]) / dec_s / peak
+    return (f"| {preset} | {frames} | {1e3 * enc_s:.1f} | {enc_pct:.0f} | {queries / dec_s:,.0f} | "
+            f"{dec_pct:.0f} |")
+
+
 def network_rows(presets, frames_list, queries: int, repeats: int, peak: float) -> None:
     print("| preset | frames | encoder ms | encoder % peak | decoder queries/s | decoder % peak |")
     print("|---|---|---|---|---|---|")
     for preset in presets:
         for frames in frames_list:
-            cfg = D4RTConfig.preset(preset, max_frames=max(frames_list))
-            model = D4RT(cfg).to("cuda").eval()
-            video = torch.rand(frames, cfg.image_size, cfg.image_size, 3, device="cuda")
-            enc_s = sync_time(lambda: model.encode(video, autocast=True), repeats)
-            scene = model.encode(video, autocast=True)
-            g = torch.Generator().manual_seed(0)
-            q = Queries(torch.rand(queries, 2, generator=g),
-                        *(torch.randint(0, frames, (queries,), generator=g) for _ in range(3)))
-            dec_s = sync_time(lambda: model.decode(scene, q, batch_size=queries, autocast=True), repeats)
-            tokens = scene.F.shape[1]
-            enc_pct = 100 * flops_per_clip(cfg, frames) / enc_s / peak
-            dec_pct = 100 * queries * flops_per_query(cfg, tokens) / dec_s / peak
-            print(f"| {preset} | {frames} | {1e3 * enc_s:.1f} | {enc_pct:.0f} | "
-                  f"{queries / dec_s:,.0f} | {dec_pct:.0f} |")
-            del model, scene
+            print(network_row(preset, frames, max(frames_list), queries, repeats, peak))
             torch.cuda.empty_cache()
 
 
