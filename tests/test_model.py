@@ -360,7 +360,7 @@ def test_bad_video_raises():
         model.encode(torch.zeros(4, 24, 40, 4, dtype=torch.uint8))
     with pytest.raises(ValueError, match="shape"):
         model.encode(torch.zeros(24, 40, 3, dtype=torch.uint8))
-    with pytest.raises(ValueError, match="dtype"):
+    with pytest.raises(TypeError, match="dtype"):
         model.encode(torch.zeros(4, 24, 40, 3, dtype=torch.int32))
     nan = torch.zeros(4, 24, 40, 3)
     nan[1, 2, 3, 0] = math.nan

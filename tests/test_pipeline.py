@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from d4rt.data.synthetic import SyntheticConfig, generate
+from d4rt.geometry import invert_rigid
 from d4rt.pipeline import plan_chunks, reconstruct
-from d4rt.pipeline.cameras import invert_rigid
 from d4rt.pipeline.maps import MAP_OUTPUTS
 from d4rt.pipeline.oracle import OracleModel
 

@@ -17,7 +17,9 @@ _LAZY = {
     "Prediction": "d4rt.types",
     "D4RT": "d4rt.model",
     "reconstruct": "d4rt.pipeline",
-    "Reconstruction": "d4rt.pipeline",
+    "track": "d4rt.pipeline",
+    "Tracks": "d4rt.types",
+    "Reconstruction": "d4rt.types",
     "set_num_threads": "d4rt.threads",
 }
 

@@ -101,8 +101,9 @@ def _add_reconstruct_options(p: argparse.ArgumentParser, many: bool = False) -> 
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def _reconstruct(args, points=None, *, video_path=None, model=None):
-    """Read the video, check ``points`` (N,3) against it, then reconstruct."""
+def _reconstruct(args, points=None, *, video_path=None, model=None, maps: bool = True):
+    """Read the video, check ``points`` (N,3) against it, then reconstruct (cameras and a
+    tracker only when ``maps`` is False)."""
     from d4rt.io.video import as_video
     from d4rt.pipeline import reconstruct
     from d4rt.pipeline.tracking import validate_points_txy
@@ -116,7 +117,7 @@ def _reconstruct(args, points=None, *, video_path=None, model=None):
     rec = reconstruct(video, model, resolution=args.resolution, reference=args.reference,
                       chunk_length=args.chunk_length, overlap=args.overlap, batch_size=args.batch_size,
                       autocast=False if args.fp32 else None, robust_cameras=args.robust_cameras,
-                      progress=not args.quiet, **options)
+                      progress=not args.quiet, maps=maps, **options)
     return video, rec
 
 
@@ -180,7 +181,7 @@ def cmd_track(args) -> int:
 
     if args.points is None and not args.all:
         raise ValueError("give --points 't,x,y;...' (or a points file) or --all")
-    video, rec = _reconstruct(args, points=args.points)
+    video, rec = _reconstruct(args, points=args.points, maps=False)  # tracks need no maps
     out = Path(args.output)
     if args.all:
         dense = rec.track_all(args.grid, progress=not args.quiet)

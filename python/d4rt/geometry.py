@@ -34,6 +34,7 @@ __all__ = [
     "chain_sim3",
     "estimate_focal",
     "get_num_threads",
+    "invert_rigid",
     "matrix_to_sim3",
     "set_num_threads",
     "sim3_to_matrix",
@@ -498,3 +499,13 @@ def set_num_threads(n: int) -> None:
 def get_num_threads() -> int:
     """Threads of the Rust core (default: the machine's available parallelism)."""
     return _core.get_num_threads()
+
+
+def invert_rigid(m: np.ndarray) -> np.ndarray:
+    """Inverse of rigid (…,4,4) transforms (numpy, in closed form: [Rᵀ, −Rᵀt])."""
+    r = m[..., :3, :3]
+    out = np.zeros_like(m)
+    out[..., :3, :3] = np.swapaxes(r, -1, -2)
+    out[..., :3, 3] = -np.einsum("...ji,...j->...i", r, m[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out

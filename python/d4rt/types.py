@@ -1,4 +1,5 @@
-"""Data types shared by the model, the data generators, the pipeline and training.
+"""Data types shared by the model, the data generators, the pipeline, io, eval and training:
+the model's Queries and Prediction, and the pipeline's Tracks, DenseTracks, Reconstruction.
 
 A query ``(u, v, t_src, t_tgt, t_cam)`` asks: where, at time ``t_tgt`` and in the camera
 frame of ``t_cam``, is the surface point seen at ``(u, v)`` in frame ``t_src``?
@@ -8,9 +9,12 @@ has its centre at ((x+0.5)/W, (y+0.5)/H); frames are indexed from 0; OpenCV came
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
+import numpy as np
 import torch
+
+from d4rt.geometry import invert_rigid
 
 
 @dataclass
@@ -88,3 +92,92 @@ class Prediction:
             vectors = parts[0].__dict__[f.name].dim() > parts[0].confidence.dim()
             out[f.name] = torch.cat([getattr(p, f.name) for p in parts], dim=-2 if vectors else -1)
         return Prediction(**out)
+
+
+# ---- records of the pipeline (numpy; pipeline, io and eval all read them) ----------
+
+
+@dataclass
+class Tracks:
+    """Full-video tracks of N query points over T frames.
+
+    queries (N,3) (t, x, y) continuous pixels of the original frame (the centre of pixel
+    (i, j) is (i + 0.5, j + 0.5), as for the intrinsics); points_cam (N,T,3) in the camera
+    of each frame; points_world (N,T,3) in the world (reference camera) frame, or None;
+    uv_px (N,T,2) continuous pixels; visibility (N,T) probability; confidence (N,T) positive.
+    """
+
+    queries: np.ndarray
+    points_cam: np.ndarray
+    points_world: np.ndarray | None
+    uv_px: np.ndarray
+    visibility: np.ndarray
+    confidence: np.ndarray
+
+
+@dataclass
+class DenseTracks:
+    """Tracks of every pixel of a (T, h, w) grid (Algorithm 1) and their statistics.
+
+    stats: tracks_started, queries_issued, naive_queries (T²·h·w), coverage (fraction of
+    grid pixels on some track), iterations, decode_seconds, scheduler_seconds.
+    """
+
+    tracks: Tracks
+    grid: tuple[int, int, int]
+    stats: dict = field(default_factory=dict)
+
+
+@dataclass
+class Reconstruction:
+    """A video's 4D reconstruction. T frames of the original H×W video, maps on an h×w grid.
+
+    depth, confidence (T,h,w); normals (T,h,w,3) in each frame's camera; points (T,h,w,3)
+    in the world (= camera of frame ``reference``); colors (T,h,w,3) uint8 — a map not
+    asked for (``reconstruct(outputs=..., maps=...)``) is None; intrinsics (T,3,3) pixels of the
+    original frame; world_to_cam (T,4,4); camera_ok (T,) False where a camera fit was
+    degenerate. Units are the model's (scale-ambiguous, consistent).
+    """
+
+    depth: np.ndarray | None
+    confidence: np.ndarray | None
+    normals: np.ndarray | None
+    points: np.ndarray | None
+    colors: np.ndarray | None
+    intrinsics: np.ndarray
+    world_to_cam: np.ndarray
+    camera_ok: np.ndarray
+    reference: int
+    video_size: tuple[int, int]
+    grid: tuple[int, int] | None = None  # (h, w) of the maps (also when none was decoded)
+    tracker: object = field(repr=False, default=None)  # a d4rt.pipeline.tracking.Tracker
+
+    def __post_init__(self):
+        if self.grid is None and self.colors is not None:
+            self.grid = tuple(self.colors.shape[1:3])
+
+    @property
+    def num_frames(self) -> int:
+        return self.intrinsics.shape[0]
+
+    @property
+    def cam_to_world(self) -> np.ndarray:
+        """(T,4,4) camera-to-world transforms (inverse of world_to_cam)."""
+        return invert_rigid(self.world_to_cam)
+
+    def track(self, points_txy, *, world: bool = True) -> Tracks:
+        """3D tracks of user points (N,3) given as (t, x, y) continuous pixels of the original
+        video (the centre of pixel (i, j) is (i + 0.5, j + 0.5), as for the intrinsics)."""
+        return self._need_tracker().track(points_txy, world=world)
+
+    def track_all(self, resolution: tuple[int, int] | None = None, **options) -> DenseTracks:
+        """Dense tracks of every pixel of a (T, h, w) grid (default: the map grid), paper
+        Algorithm 1; options of :func:`d4rt.pipeline.tracking.track_all_pixels`."""
+        grid = resolution if resolution is not None else (self.grid or self.video_size)
+        return self._need_tracker().track_all(grid, **options)
+
+    def _need_tracker(self):
+        if self.tracker is None:
+            raise RuntimeError("this Reconstruction was loaded from disk: tracking needs the "
+                               "model, run d4rt.reconstruct on the video again")
+        return self.tracker

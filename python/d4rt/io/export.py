@@ -9,11 +9,13 @@ from __future__ import annotations
 import os
 import warnings
 from contextlib import contextmanager
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 
 from d4rt.io.video import to_uint8
+from d4rt.types import Reconstruction, Tracks
 
 RECONSTRUCTION_ARRAYS = ("depth", "confidence", "normals", "points", "colors", "intrinsics",
                          "world_to_cam", "camera_ok")
@@ -52,8 +54,6 @@ def save_reconstruction(rec, path: str | Path, *, depth_dtype: str = "float32") 
 
 def load_reconstruction(path: str | Path):
     """A Reconstruction read from :func:`save_reconstruction` (without tracking)."""
-    from d4rt.pipeline.reconstruct import Reconstruction
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no reconstruction at {path} (expected a .npz written by d4rt)")
@@ -209,10 +209,6 @@ def save_tracks(tracks, path: str | Path) -> Path:
 
 def load_tracks(path: str | Path):
     """Tracks read from a ``.npz`` written by :func:`save_tracks` (points_world may be None)."""
-    from dataclasses import fields
-
-    from d4rt.pipeline.tracking import Tracks
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no tracks at {path} (expected a .npz written by d4rt)")

@@ -35,16 +35,23 @@ def as_video(video, *, stride: int = 1, max_frames: int | None = None) -> np.nda
         raise ValueError(f"video must have at least 2 frames, got {frames}")
     if min(height, width) < MIN_SIDE or max(height, width) > MAX_SIDE:
         raise ValueError(f"video frames must be between {MIN_SIDE} and {MAX_SIDE} pixels a side, got {height}x{width}")
-    if array.dtype == np.uint8:
-        return array
-    if array.dtype.kind != "f":
-        raise TypeError(f"video must be uint8 (0..255) or float in [0, 1], got dtype {array.dtype}")
-    array = array.astype(np.float32, copy=False)
-    if not np.isfinite(array).all():
+    check_values(array)
+    return array if array.dtype == np.uint8 else array.astype(np.float32, copy=False)
+
+
+def check_values(video) -> None:
+    """Raise unless ``video`` (a numpy array or torch tensor, any shape) is uint8, or
+    floating point, finite and in [0, 1] — the value contract of every video input."""
+    dtype = str(video.dtype).replace("torch.", "")
+    if dtype == "uint8":
+        return
+    if not (dtype.startswith("float") or dtype == "bfloat16"):
+        raise TypeError(f"video must be uint8 (0..255) or float in [0, 1], got dtype {dtype}")
+    lo, hi = float(video.min()), float(video.max())
+    if not (np.isfinite(lo) and np.isfinite(hi)):
         raise ValueError("video contains NaN or infinite values")
-    if array.min() < 0 or array.max() > 1:
-        raise ValueError(f"float video must lie in [0, 1], got range [{array.min():.3g}, {array.max():.3g}]")
-    return array
+    if lo < 0 or hi > 1:
+        raise ValueError(f"float video must lie in [0, 1], got range [{lo:.3g}, {hi:.3g}]")
 
 
 def to_uint8(video: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from .embeddings import QueryEmbed, sample_patches
 from .encoder import Encoder
 from .heads import Heads, activate
 from .position_bias import memory_codes
-from .preprocess import as_video, model_input
+from .preprocess import model_input, video_tensor
 from .scene import Scene
 
 WEIGHTS_NAME = "model.safetensors"
@@ -106,7 +106,7 @@ class D4RT(nn.Module):
     def _prepare(self, video, aspect_ratio):
         """Validate; returns (original (B,T,H,W,3), model input (B,T,3,S,S), aspect (B,))."""
         cfg = self.config
-        video = as_video(video, self.device)
+        video = video_tensor(video, self.device)
         B, T, H, W, _ = video.shape
         if T > cfg.max_frames:
             raise ValueError(f"video has T={T} frames, more than max_frames={cfg.max_frames}")

@@ -6,15 +6,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-_FLOATS = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
+from d4rt.io.video import check_values
 
 
-def as_video(video, device: torch.device) -> torch.Tensor:
-    """Validate a video and return it as a (B, T, H, W, 3) tensor on ``device``.
-
-    Accepts (T, H, W, 3) or (B, T, H, W, 3), uint8 0..255 or float in [0, 1], numpy or
-    torch. uint8 stays uint8; floats become float32 (float64 stays float64).
-    """
+def video_tensor(video, device: torch.device) -> torch.Tensor:
+    """The model's input as a (B, T, H, W, 3) tensor on ``device``: (T, H, W, 3) or
+    (B, T, H, W, 3), numpy or torch, with the values of every video input
+    (:func:`d4rt.io.video.check_values`). uint8 stays uint8; floats become float32
+    (float64 stays float64). Paths and frame selection are the pipeline's
+    (:func:`d4rt.io.video.as_video`)."""
     if isinstance(video, np.ndarray):
         video = torch.from_numpy(np.ascontiguousarray(video))
     if not isinstance(video, torch.Tensor):
@@ -27,19 +27,10 @@ def as_video(video, device: torch.device) -> torch.Tensor:
         )
     if min(video.shape[:4]) < 1:
         raise ValueError(f"video must not be empty, got shape {tuple(video.shape)}")
-    if video.dtype == torch.uint8:
-        return video.to(device).contiguous()
-    if video.dtype not in _FLOATS:
-        raise ValueError(f"video dtype must be uint8 or floating point, got {video.dtype}")
-    if video.dtype != torch.float64:
-        video = video.float()
     video = video.to(device)
-    if not torch.isfinite(video).all():
-        raise ValueError("video contains NaN or infinite values")
-    if video.min() < 0 or video.max() > 1:
-        raise ValueError(
-            f"float video must lie in [0, 1], got [{video.min():.4g}, {video.max():.4g}]"
-        )
+    check_values(video)
+    if video.dtype not in (torch.uint8, torch.float64):
+        video = video.float()
     return video.contiguous()
 
 

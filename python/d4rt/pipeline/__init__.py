@@ -1,7 +1,7 @@
 """From a video to a 4D reconstruction: cameras, depth, points, tracks, long videos."""
 
 from d4rt.pipeline.longvideo import plan_chunks
-from d4rt.pipeline.reconstruct import Reconstruction, reconstruct
-from d4rt.pipeline.tracking import DenseTracks, Tracks
+from d4rt.pipeline.reconstruct import reconstruct, track
+from d4rt.types import DenseTracks, Reconstruction, Tracks
 
-__all__ = ["DenseTracks", "Reconstruction", "Tracks", "plan_chunks", "reconstruct"]
+__all__ = ["DenseTracks", "Reconstruction", "Tracks", "plan_chunks", "reconstruct", "track"]

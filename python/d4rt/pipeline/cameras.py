@@ -48,16 +48,6 @@ def pose_matrices(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     return m
 
 
-def invert_rigid(m: np.ndarray) -> np.ndarray:
-    """Inverse of rigid (…,4,4) transforms."""
-    r = m[..., :3, :3]
-    out = np.zeros_like(m)
-    out[..., :3, :3] = np.swapaxes(r, -1, -2)
-    out[..., :3, 3] = -np.einsum("...ji,...j->...i", r, m[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
 def estimate_cameras(
     model,
     scene,
@@ -91,7 +81,7 @@ def estimate_cameras(
     return Cameras(
         intrinsics=intrinsics_matrix(np.asarray(focal.fx), np.asarray(focal.fy),
                                      scene.height, scene.width),
-        world_to_cam=invert_rigid(cam_to_world),
+        world_to_cam=geometry.invert_rigid(cam_to_world),
         cam_to_world=cam_to_world,
         ok=np.asarray(fit.ok) & np.asarray(focal.ok),
     )

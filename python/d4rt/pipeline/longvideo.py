@@ -17,12 +17,13 @@ import numpy as np
 import torch
 
 from d4rt import geometry
-from d4rt.pipeline.cameras import estimate_cameras, invert_rigid
+from d4rt.geometry import invert_rigid
+from d4rt.pipeline.cameras import estimate_cameras
 from d4rt.pipeline.decoding import decode, encode, query_bar
-from d4rt.pipeline.maps import FrameMaps, count_map_queries, decode_maps, sample_colors
-from d4rt.pipeline.tracking import SceneTracker
+from d4rt.pipeline.maps import FrameMaps, announce_maps, count_map_queries, decode_maps, sample_colors
+from d4rt.pipeline.tracking import SceneTracker, Tracker
 from d4rt.queries import frame_queries, grid_uv
-from d4rt.types import Queries
+from d4rt.types import Queries, Reconstruction
 
 
 def plan_chunks(num_frames: int, length: int, overlap: int) -> list[tuple[int, int]]:
@@ -48,8 +49,6 @@ def reconstruct_chunked(frames, model, *, grid, outputs, reference, chunk_length
     docstring. Each chunk's maps are written into the final arrays as soon as its chained
     Sim(3) is known; overlap frames are decoded on the coarse ALIGN_GRID only in the later
     chunk (their maps come from the earlier one)."""
-    from d4rt.pipeline.reconstruct import Reconstruction, announce_maps
-
     num_frames, height, width, _ = frames.shape
     chunks = plan_chunks(num_frames, chunk_length, overlap)
     progress = decode_options["progress"]
@@ -101,9 +100,9 @@ def reconstruct_chunked(frames, model, *, grid, outputs, reference, chunk_length
     tracker = ChunkedTracker(model, frames, chunks, _chain(pairwise), to_reference, decode_options)
     return Reconstruction(
         depth=maps.depth, confidence=maps.confidence, normals=maps.normals, points=maps.points,
-        colors=sample_colors(frames, grid), intrinsics=intrinsics,
+        colors=sample_colors(frames, grid) if outputs else None, intrinsics=intrinsics,
         world_to_cam=invert_rigid(cam_to_world), camera_ok=ok, reference=reference,
-        video_size=(height, width), tracker=tracker,
+        video_size=(height, width), grid=grid, tracker=tracker,
     )
 
 
@@ -130,7 +129,7 @@ def _chain(pairwise) -> list[tuple[float, np.ndarray, np.ndarray]]:
              np.asarray(chained.translation[k])) for k in range(len(pairwise) + 1)]
 
 
-class ChunkedTracker:
+class ChunkedTracker(Tracker):
     """Tracks across chunks: a point is tracked in its home chunk (the first holding its
     source frame), then handed to the next (previous) chunk at its most visible position
     in their shared frames, and so on to both ends of the video. A point not visible in

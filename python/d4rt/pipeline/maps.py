@@ -3,6 +3,7 @@ confidence, normals, world points."""
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
@@ -103,8 +104,10 @@ def decode_maps(model, scene, maps: FrameMaps, *, frames: Sequence[int], rows: S
     depth = P_z of (u, v, t, t, t); points = P of (u, v, t, t, reference), decoded directly
     in the scene's camera ``reference`` (no re-projection through estimated cameras), then
     moved by ``sim3`` = (s, R, t) when given (depth scales by s). Confidence is that of the
-    own-camera queries.
+    own-camera queries. Does nothing when ``maps`` holds no map.
     """
+    if not maps.outputs:
+        return
     uv = grid_uv(*maps.grid)
     own = any(getattr(maps, n) is not None for n in _OWN_CAMERA)
     options = {k: decode_options[k] for k in ("batch_size", "autocast")}
@@ -128,6 +131,15 @@ def decode_maps(model, scene, maps: FrameMaps, *, frames: Sequence[int], rows: S
                 maps.depth[row] *= scale
             if maps.points is not None:
                 maps.points[row] = geometry.apply_sim3(scale, rotation, translation, maps.points[row])
+
+
+def announce_maps(num_frames: int, grid, outputs, total: int, rate: float, progress: bool) -> None:
+    """Print (stderr, when ``progress`` and there are maps) the map grid, the query count and
+    the time they should take at ``rate`` (queries/s, measured on the camera queries)."""
+    if progress and total:
+        print(f"d4rt: maps ({', '.join(outputs)}) of {num_frames} frames on a {grid[0]}x{grid[1]} "
+              f"grid: {total / 1e6:.2f} M queries, about {total / rate:.0f} s at {rate:,.0f} "
+              "queries/s", file=sys.stderr, flush=True)
 
 
 def sample_colors(video: np.ndarray, size: tuple[int, int]) -> np.ndarray:

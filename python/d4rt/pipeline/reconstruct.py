@@ -2,87 +2,27 @@
 
 from __future__ import annotations
 
-import sys
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from d4rt.device import default_autocast, resolve_device
 from d4rt.io.video import as_video
-from d4rt.pipeline.cameras import estimate_cameras, invert_rigid
+from d4rt.pipeline.cameras import estimate_cameras
 from d4rt.pipeline.decoding import encode, query_bar
+from d4rt.pipeline.longvideo import reconstruct_chunked
 from d4rt.pipeline.maps import (
     DEFAULT_OUTPUTS,
     FrameMaps,
+    announce_maps,
     check_outputs,
     count_map_queries,
     decode_maps,
     map_grid,
     sample_colors,
 )
-from d4rt.pipeline.tracking import DenseTracks, SceneTracker, Tracks, track_all_pixels, track_points
-
-
-@dataclass
-class Reconstruction:
-    """A video's 4D reconstruction. T frames of the original H×W video, maps on an h×w grid.
-
-    depth, confidence (T,h,w); normals (T,h,w,3) in each frame's camera; points (T,h,w,3)
-    in the world (= camera of frame ``reference``); colors (T,h,w,3) uint8 — a map not
-    asked for (``reconstruct(outputs=...)``) is None; intrinsics (T,3,3) pixels of the
-    original frame; world_to_cam (T,4,4); camera_ok (T,) False where a camera fit was
-    degenerate. Units are the model's (scale-ambiguous, consistent).
-    """
-
-    depth: np.ndarray | None
-    confidence: np.ndarray | None
-    normals: np.ndarray | None
-    points: np.ndarray | None
-    colors: np.ndarray
-    intrinsics: np.ndarray
-    world_to_cam: np.ndarray
-    camera_ok: np.ndarray
-    reference: int
-    video_size: tuple[int, int]
-    tracker: object = field(repr=False, default=None)
-
-    @property
-    def num_frames(self) -> int:
-        return self.intrinsics.shape[0]
-
-    @property
-    def grid(self) -> tuple[int, int]:
-        """(h, w) of the maps."""
-        return self.colors.shape[1:3]
-
-    @property
-    def cam_to_world(self) -> np.ndarray:
-        """(T,4,4) camera-to-world transforms (inverse of world_to_cam)."""
-        return invert_rigid(self.world_to_cam)
-
-    def track(self, points_txy, *, world: bool = True) -> Tracks:
-        """3D tracks of user points (N,3) given as (t, x, y) continuous pixels of the original
-        video (the centre of pixel (i, j) is (i + 0.5, j + 0.5), as for the intrinsics)."""
-        self._need_tracker()
-        return track_points(self.tracker, points_txy, *self.video_size, world=world)
-
-    def track_all(self, resolution: tuple[int, int] | None = None, *, tracks_per_batch: int = 2048,
-                  visibility_threshold: float = 0.5, order: str = "earliest", seed: int = 0,
-                  world: bool = False, progress: bool = True) -> DenseTracks:
-        """Dense tracks of every pixel of a (T, h, w) grid (default: the map grid), Algorithm 1;
-        see :func:`d4rt.pipeline.tracking.track_all_pixels` for the options."""
-        self._need_tracker()
-        grid = tuple(resolution) if resolution is not None else self.grid
-        return track_all_pixels(self.tracker, _check_size(grid, "resolution"),
-                                tracks_per_batch=tracks_per_batch,
-                                visibility_threshold=visibility_threshold, order=order,
-                                seed=seed, world=world, progress=progress)
-
-    def _need_tracker(self):
-        if self.tracker is None:
-            raise RuntimeError("this Reconstruction was loaded from disk: tracking needs the "
-                               "model, run d4rt.reconstruct on the video again")
+from d4rt.pipeline.tracking import SceneTracker, validate_points_txy
+from d4rt.types import Reconstruction, Tracks
 
 
 def _chunking(config, chunk_length, overlap) -> tuple[int, int]:
@@ -98,12 +38,6 @@ def _chunking(config, chunk_length, overlap) -> tuple[int, int]:
     if not isinstance(overlap, (int, np.integer)) or not 1 <= overlap < length:
         raise ValueError(f"overlap must be an int in [1, {length - 1}], got {overlap!r}")
     return int(length), int(overlap)
-
-
-def _check_size(size, name: str) -> tuple[int, int]:
-    if len(size) != 2 or any(int(s) != s or s < 1 for s in size):
-        raise ValueError(f"{name} must be (height, width) of positive ints, got {size!r}")
-    return int(size[0]), int(size[1])
 
 
 def prepare_model(model, device, autocast):
@@ -123,18 +57,13 @@ def prepare_model(model, device, autocast):
     return model, bool(autocast)
 
 
-def log(message: str, progress: bool) -> None:
-    """A status line on stderr (when progress is shown)."""
-    if progress:
-        print(message, file=sys.stderr, flush=True)
-
-
 def reconstruct(
     video,
     model=None,
     *,
     resolution=None,
     outputs=DEFAULT_OUTPUTS,
+    maps: bool = True,
     device=None,
     reference: int = 0,
     camera_grid: tuple[int, int] = (16, 16),
@@ -156,7 +85,8 @@ def reconstruct(
     aspect with a long side of twice the model's input size (never above the video's);
     "original" decodes every original pixel (the paper's high-resolution mode); or (h, w).
     outputs: the maps to decode, from ("depth", "confidence", "normals", "points")
-    (default: all but normals, what the exports need). device: "auto", "cpu", "cuda",
+    (default: all but normals, what the exports need); ``maps=False`` decodes none (cameras
+    and tracking only, see :func:`track`). device: "auto", "cpu", "cuda",
     "cuda:N" (None: a given model's own device, else auto); outputs come back as host numpy
     arrays. autocast: bf16 (None: where the device runs it fast; False: fp32).
     reference: frame whose camera is the world. Videos longer than the model's clip (or
@@ -168,7 +98,7 @@ def reconstruct(
     num_frames, height, width, _ = frames.shape
     if not (isinstance(reference, (int, np.integer)) and 0 <= reference < num_frames):
         raise ValueError(f"reference must be a frame index in [0, {num_frames - 1}], got {reference!r}")
-    outputs = check_outputs(outputs)
+    outputs = check_outputs(outputs) if maps else ()
     if batch_size is not None and not (isinstance(batch_size, int) and batch_size >= 1):
         raise ValueError(f"batch_size must be a positive int or None, got {batch_size!r}")
     if not 0 < keep_ratio <= 1:
@@ -178,8 +108,6 @@ def reconstruct(
     options = {"batch_size": batch_size, "autocast": autocast, "progress": progress}
     limit, overlap = _chunking(model.config, chunk_length, overlap)
     if num_frames > limit:
-        from d4rt.pipeline.longvideo import reconstruct_chunked
-
         return reconstruct_chunked(frames, model, grid=grid, outputs=outputs, reference=reference,
                                    chunk_length=limit, overlap=overlap, keep_ratio=keep_ratio,
                                    camera_grid=camera_grid, robust_cameras=robust_cameras,
@@ -189,24 +117,27 @@ def reconstruct(
     cams = estimate_cameras(model, scene, reference=reference, grid=camera_grid,
                             robust=robust_cameras, num_frames=num_frames, **options)
     rate = 2 * num_frames * camera_grid[0] * camera_grid[1] / (time.perf_counter() - started)
-    maps = FrameMaps.allocate(num_frames, grid, outputs)
+    arrays = FrameMaps.allocate(num_frames, grid, outputs)
     total = count_map_queries(num_frames, grid, outputs)
     announce_maps(num_frames, grid, outputs, total, rate, progress)
     with query_bar(total, "maps", progress) as bar:
-        decode_maps(model, scene, maps, frames=range(num_frames), rows=range(num_frames),
+        decode_maps(model, scene, arrays, frames=range(num_frames), rows=range(num_frames),
                     reference=reference, decode_options=options, bar=bar)
     return Reconstruction(
-        depth=maps.depth, confidence=maps.confidence, normals=maps.normals, points=maps.points,
-        colors=sample_colors(frames, grid), intrinsics=cams.intrinsics,
+        depth=arrays.depth, confidence=arrays.confidence, normals=arrays.normals,
+        points=arrays.points, colors=sample_colors(frames, grid) if outputs else None, intrinsics=cams.intrinsics,
         world_to_cam=cams.world_to_cam, camera_ok=cams.ok, reference=reference,
-        video_size=(height, width),
+        video_size=(height, width), grid=grid,
         tracker=SceneTracker(model, scene, reference=reference, decode_options=options,
                              num_frames=num_frames),
     )
 
 
-def announce_maps(num_frames: int, grid, outputs, total: int, rate: float, progress: bool) -> None:
-    """Print the map grid, the query count and the time they should take at ``rate``
-    (queries/s measured on the camera queries)."""
-    log(f"d4rt: maps ({', '.join(outputs)}) of {num_frames} frames on a {grid[0]}x{grid[1]} grid: "
-        f"{total / 1e6:.2f} M queries, about {total / rate:.0f} s at {rate:,.0f} queries/s", progress)
+def track(video, points_txy, model=None, *, world: bool = True, **options) -> Tracks:
+    """3D tracks of points (N,3) given as (t, x, y) continuous pixels of ``video``, without
+    decoding any map: the video is encoded (chunk by chunk when long), its cameras fitted
+    (world tracks are in the reference camera), and only the track queries decoded.
+    ``options`` are those of :func:`reconstruct` (device, reference, chunk_length, ...)."""
+    frames = as_video(video, stride=options.pop("stride", 1), max_frames=options.pop("max_frames", None))
+    validate_points_txy(points_txy, *frames.shape[:3])
+    return reconstruct(frames, model, maps=False, **options).track(points_txy, world=world)

@@ -4,7 +4,6 @@ the occupancy-grid scheduler (paper Algorithm 1)."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -13,40 +12,33 @@ from tqdm.auto import tqdm
 from d4rt import geometry
 from d4rt.pipeline.decoding import decode
 from d4rt.queries import track_queries
+from d4rt.types import DenseTracks, Tracks
 
 
-@dataclass
-class Tracks:
-    """Full-video tracks of N query points over T frames.
+class Tracker:
+    """What a Reconstruction tracks with: ``decode_tracks`` (by the subclass) and, on top
+    of it, user points and Algorithm 1. Subclasses set num_frames, height, width."""
 
-    queries (N,3) (t, x, y) continuous pixels of the original frame (the centre of pixel
-    (i, j) is (i + 0.5, j + 0.5), as for the intrinsics); points_cam (N,T,3) in the camera
-    of each frame; points_world (N,T,3) in the world (reference camera) frame, or None;
-    uv_px (N,T,2) continuous pixels; visibility (N,T) probability; confidence (N,T) positive.
-    """
+    def decode_tracks(self, uv: torch.Tensor, t_src: torch.Tensor, world: bool = True) -> dict:
+        raise NotImplementedError
 
-    queries: np.ndarray
-    points_cam: np.ndarray
-    points_world: np.ndarray | None
-    uv_px: np.ndarray
-    visibility: np.ndarray
-    confidence: np.ndarray
+    def track(self, points_txy, *, world: bool = True) -> Tracks:
+        """Tracks of (N,3) (t, x, y) continuous pixels of the original video."""
+        return track_points(self, points_txy, self.height, self.width, world=world)
+
+    def track_all(self, grid, **options) -> DenseTracks:
+        """Algorithm 1 on a (T, h, w) grid; options of :func:`track_all_pixels`."""
+        return track_all_pixels(self, check_size(grid, "resolution"), **options)
 
 
-@dataclass
-class DenseTracks:
-    """Tracks of every pixel of a (T, h, w) grid (Algorithm 1) and their statistics.
-
-    stats: tracks_started, queries_issued, naive_queries (T²·h·w), coverage (fraction of
-    grid pixels on some track), iterations, decode_seconds, scheduler_seconds.
-    """
-
-    tracks: Tracks
-    grid: tuple[int, int, int]
-    stats: dict = field(default_factory=dict)
+def check_size(size, name: str) -> tuple[int, int]:
+    """(height, width) of positive ints, or ValueError naming ``name``."""
+    if len(size) != 2 or any(int(s) != s or s < 1 for s in size):
+        raise ValueError(f"{name} must be (height, width) of positive ints, got {size!r}")
+    return int(size[0]), int(size[1])
 
 
-class SceneTracker:
+class SceneTracker(Tracker):
     """Decodes tracks over the first ``num_frames`` (default all) frames of one encoded
     scene; world = camera ``reference``."""
 
