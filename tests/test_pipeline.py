@@ -309,3 +309,33 @@ def test_bad_devices(clip):
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="CUDA is not available"):
             reconstruct(clip.video, OracleModel(clip), device="cuda", progress=False)
+
+
+def test_track_decodes_no_maps(clip, rec):
+    import d4rt
+
+    model = OracleModel(clip)
+    tracks = d4rt.track(clip.video, clip.track_queries, model, progress=False)
+    n, frames = len(clip.track_queries), clip.num_frames
+    assert model.queries_decoded == 2 * frames * 16 * 16 + 2 * n * frames  # cameras + tracks only
+    expected = rec.track(clip.track_queries)
+    np.testing.assert_array_equal(tracks.points_world, expected.points_world)
+    np.testing.assert_array_equal(tracks.visibility, expected.visibility)
+    cameras_only = reconstruct(clip.video, OracleModel(clip), maps=False, progress=False)
+    assert cameras_only.depth is None and cameras_only.colors is None and cameras_only.grid == (40, 56)
+    np.testing.assert_allclose(cameras_only.world_to_cam, rec.world_to_cam, atol=1e-12)
+    for points, match in [(np.zeros((0, 3)), "non-empty"), ([[9, 1, 1]], "frame indices"),
+                          ([[0, 1e6, 1]], "inside the frame")]:
+        with pytest.raises(ValueError, match=match):
+            d4rt.track(clip.video, points, model, progress=False)
+
+
+def test_layers_talk_downward_only():
+    """Reading a video and writing exports never import the pipeline."""
+    import subprocess
+    import sys
+
+    code = ("import sys, d4rt.io.export, d4rt.io.video, d4rt.types, d4rt.model; "
+            "print(sorted(m for m in sys.modules if m.startswith('d4rt.pipeline')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
