@@ -84,6 +84,47 @@ def test_view_intrinsics_round_trip():
     torch.testing.assert_close(view.to_view_uv(view.to_clip_uv(uv, t), t), uv)
 
 
+def test_each_view_tells_the_model_its_crops_aspect(clip):
+    """The aspect input is the crop's W/H in clip pixels, whatever size the view is resized
+    to, and the view's intrinsics are the crop's rescaled (so square pixels stay square
+    once the aspect is known)."""
+    aug = AugmentConfig(zoom_in_p=0.0)
+    a = sample_view(clip.num_frames, (48, 64), 6, (40, 40), aug, np.random.default_rng(5))
+    b = sample_view(clip.num_frames, (48, 64), 6, (24, 96), aug, np.random.default_rng(5))
+    np.testing.assert_array_equal(a.boxes, b.boxes)
+    assert a.aspect_ratio == b.aspect_ratio == pytest.approx(a.boxes[0, 2] / a.boxes[0, 3])
+    assert a.aspect_ratio != pytest.approx(1.0)  # not the square view's own 40/40
+    for view, (h, w) in ((a, (40, 40)), (b, (24, 96))):
+        k = view.view_intrinsics(clip.intrinsics)
+        box = view.boxes
+        np.testing.assert_allclose(k[:, 0, 0], clip.intrinsics[view.frames, 0, 0] * w / box[:, 2])
+        np.testing.assert_allclose(k[:, 1, 1], clip.intrinsics[view.frames, 1, 1] * h / box[:, 3])
+        # normalised focals fx/w, fy/h of the view, times its aspect input: the crop's fx/fy
+        ratio = (k[:, 0, 0] / w) / (k[:, 1, 1] / h) * view.aspect_ratio
+        np.testing.assert_allclose(ratio, clip.intrinsics[view.frames, 0, 0] / clip.intrinsics[view.frames, 1, 1])
+    zoom = sample_view(clip.num_frames, (48, 64), 6, (40, 40), AugmentConfig(zoom_in_p=1.0),
+                       np.random.default_rng(1))
+    expected = np.exp(np.mean(np.log(zoom.boxes[:, 2] / zoom.boxes[:, 3])))
+    assert zoom.aspect_ratio == pytest.approx(expected)  # a zoom-in: the mean over its frames
+
+
+def test_trainer_passes_the_aspect_to_the_model(tmp_path):
+    trainer = Trainer(TrainConfig(**small_config(tmp_path / "aspect", steps=1)))
+    seen = []
+    forward = trainer.model.forward
+
+    def spy(video, queries, aspect_ratio=None, **kwargs):
+        seen.append(aspect_ratio)
+        return forward(video, queries, aspect_ratio, **kwargs)
+
+    trainer.model.forward = spy
+    trainer.train_step()
+    batch = trainer.stream.batch(0)
+    assert seen[0] is not None and torch.equal(seen[0].cpu(), batch.aspect)
+    lo, hi = AugmentConfig().crop_aspect
+    assert ((batch.aspect >= lo - 1e-9) & (batch.aspect <= hi + 1e-9)).all()
+
+
 def test_query_sampler_proportions(clip):
     view = sample_view(clip.num_frames, (clip.height, clip.width), 8, (48, 64), AugmentConfig(), None, train=False)
     cfg = QueryConfig(num_queries=20_000, boundary_fraction=0.3)
