@@ -339,3 +339,13 @@ def test_layers_talk_downward_only():
             "print(sorted(m for m in sys.modules if m.startswith('d4rt.pipeline')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_square_pixels_take_the_geometric_mean_of_both_axes(random_model):
+    clip = generate(SyntheticConfig(num_frames=4, height=24, width=32, num_tracks=8), seed=6)
+    free = reconstruct(clip.video, random_model, progress=False)
+    square = reconstruct(clip.video, random_model, square_pixels=True, progress=False)
+    f = np.sqrt(free.intrinsics[:, 0, 0] * free.intrinsics[:, 1, 1])
+    np.testing.assert_allclose(square.intrinsics[:, 0, 0], f, rtol=1e-6)
+    np.testing.assert_allclose(square.intrinsics[:, 1, 1], f, rtol=1e-6)
+    np.testing.assert_allclose(square.world_to_cam, free.world_to_cam, atol=1e-9)

@@ -55,13 +55,16 @@ def estimate_cameras(
     reference: int = 0,
     grid: tuple[int, int] = (16, 16),
     robust: bool = False,
+    square_pixels: bool = False,
     batch_size: int | None = None,
     autocast: bool = True,
     progress: bool = True,
     num_frames: int | None = None,
 ) -> Cameras:
     """Intrinsics and poses of the first ``num_frames`` (default all) frames of ``scene``,
-    world = camera ``reference``."""
+    world = camera ``reference``. ``square_pixels``: one focal length per frame for both
+    axes, the geometric mean of the per-axis estimates in pixels (cameras known to have
+    square pixels)."""
     num_frames = num_frames or scene.num_frames
     uv = grid_uv(*grid)
     n = uv.shape[0]
@@ -78,9 +81,12 @@ def estimate_cameras(
     fit = fit_fn(points[0], points[1], weights=conf[0] * conf[1], with_scale=False)
     cam_to_world = pose_matrices(np.asarray(fit.rotation), np.asarray(fit.translation))
     cam_to_world[reference] = np.eye(4)
+    fx_n, fy_n = np.asarray(focal.fx), np.asarray(focal.fy)
+    if square_pixels:  # f_px = sqrt(fx_px · fy_px), back in each axis' normalised units
+        f_px = np.sqrt(fx_n * scene.width * fy_n * scene.height)
+        fx_n, fy_n = f_px / scene.width, f_px / scene.height
     return Cameras(
-        intrinsics=intrinsics_matrix(np.asarray(focal.fx), np.asarray(focal.fy),
-                                     scene.height, scene.width),
+        intrinsics=intrinsics_matrix(fx_n, fy_n, scene.height, scene.width),
         world_to_cam=geometry.invert_rigid(cam_to_world),
         cam_to_world=cam_to_world,
         ok=np.asarray(fit.ok) & np.asarray(focal.ok),

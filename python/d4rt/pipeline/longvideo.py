@@ -44,7 +44,7 @@ ALIGN_GRID = (32, 32)
 
 
 def reconstruct_chunked(frames, model, *, grid, outputs, reference, chunk_length, overlap,
-                        keep_ratio, camera_grid, robust_cameras, decode_options):
+                        keep_ratio, camera_options, decode_options):
     """Chunked reconstruction of ``frames`` (T,H,W,3) with validated options; see the module
     docstring. Each chunk's maps are written into the final arrays as soon as its chained
     Sim(3) is known; overlap frames are decoded on the coarse ALIGN_GRID only in the later
@@ -62,10 +62,10 @@ def reconstruct_chunked(frames, model, *, grid, outputs, reference, chunk_length
     for k, (a, b) in enumerate(chunks):
         scene = encode(model, frames[a:b], autocast=decode_options["autocast"])
         started = time.perf_counter()
-        cams = estimate_cameras(model, scene, reference=0, grid=camera_grid,
-                                robust=robust_cameras, **decode_options)
+        cams = estimate_cameras(model, scene, reference=0, **camera_options, **decode_options)
         if bar is None:
-            rate = 2 * (b - a) * camera_grid[0] * camera_grid[1] / (time.perf_counter() - started)
+            grid_h, grid_w = camera_options["grid"]
+            rate = 2 * (b - a) * grid_h * grid_w / (time.perf_counter() - started)
             announce_maps(num_frames, grid, outputs, total, rate, progress)
             bar = query_bar(total, f"maps ({len(chunks)} chunks)", progress)
         if k > 0:

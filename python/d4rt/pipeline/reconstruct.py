@@ -68,6 +68,7 @@ def reconstruct(
     reference: int = 0,
     camera_grid: tuple[int, int] = (16, 16),
     robust_cameras: bool = False,
+    square_pixels: bool = False,
     chunk_length: int | None = None,
     overlap: int | None = None,
     keep_ratio: float = 0.85,
@@ -89,7 +90,8 @@ def reconstruct(
     and tracking only, see :func:`track`). device: "auto", "cpu", "cuda",
     "cuda:N" (None: a given model's own device, else auto); outputs come back as host numpy
     arrays. autocast: bf16 (None: where the device runs it fast; False: fp32).
-    reference: frame whose camera is the world. Videos longer than the model's clip (or
+    square_pixels: one focal length for both axes (the geometric mean of the per-axis
+    estimates, in pixels). reference: frame whose camera is the world. Videos longer than the model's clip (or
     than ``chunk_length``) are cut into chunks overlapping by ``overlap`` frames and
     aligned by Sim(3) on the ``keep_ratio`` most confident overlap points. Peak memory:
     the output arrays plus one chunk's scene and one decoded batch.
@@ -106,16 +108,16 @@ def reconstruct(
     model, autocast = prepare_model(model, device, autocast)
     grid = map_grid((height, width), resolution, getattr(model.config, "image_size", None))
     options = {"batch_size": batch_size, "autocast": autocast, "progress": progress}
+    cameras = {"grid": camera_grid, "robust": robust_cameras, "square_pixels": square_pixels}
     limit, overlap = _chunking(model.config, chunk_length, overlap)
     if num_frames > limit:
         return reconstruct_chunked(frames, model, grid=grid, outputs=outputs, reference=reference,
                                    chunk_length=limit, overlap=overlap, keep_ratio=keep_ratio,
-                                   camera_grid=camera_grid, robust_cameras=robust_cameras,
-                                   decode_options=options)
+                                   camera_options=cameras, decode_options=options)
     scene = encode(model, frames, autocast=autocast)
     started = time.perf_counter()
-    cams = estimate_cameras(model, scene, reference=reference, grid=camera_grid,
-                            robust=robust_cameras, num_frames=num_frames, **options)
+    cams = estimate_cameras(model, scene, reference=reference, num_frames=num_frames,
+                            **cameras, **options)
     rate = 2 * num_frames * camera_grid[0] * camera_grid[1] / (time.perf_counter() - started)
     arrays = FrameMaps.allocate(num_frames, grid, outputs)
     total = count_map_queries(num_frames, grid, outputs)
