@@ -137,7 +137,8 @@ def reconstruct_to(args, video_path, output, model=None) -> dict:
 
     video, rec = _reconstruct(args, video_path=video_path, model=model)
     tracks = rec.track(grid_points(*video.shape[:3], n=args.track_grid))
-    return write_outputs(output, rec, video, tracks)
+    return write_outputs(output, rec, video, tracks,
+                         depth_dtype="float16" if args.depth_float16 else "float32")
 
 
 def cmd_reconstruct(args) -> int:
@@ -265,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reconstruct_options(p, many=True)
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--track-grid", type=_positive, default=16, help="track an NxN grid of frame-0 points")
+    p.add_argument("--depth-float16", action="store_true",
+                   help="store depth in reconstruction.npz as float16 (half the size)")
     p.set_defaults(func=cmd_reconstruct)
 
     p = sub.add_parser("track", help="3D tracks of given points, or of every pixel (--all)")
