@@ -1,7 +1,6 @@
 """The d4rt command end to end: exit codes, every output written and read back."""
 
 import json
-from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
@@ -11,8 +10,7 @@ import torch
 from d4rt.cli import main
 from d4rt.data.synthetic import SyntheticConfig, generate
 from d4rt.io.export import load_reconstruction, read_ply
-
-SHARED = Path(__import__("os").environ.get("D4RT_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+from shared_paths import SHARED
 
 
 @pytest.fixture(scope="module")

@@ -2,8 +2,6 @@
 clip against its ground truth, and a real video through the command line."""
 
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +9,7 @@ import pytest
 from d4rt.cli import main
 from d4rt.io.export import load_reconstruction
 from d4rt.weights import DEFAULT_DIR, load_default
-
-SHARED = Path(os.environ.get("D4RT_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+from shared_paths import SHARED
 
 
 def test_embedded_checkpoint_is_shipped_and_small():

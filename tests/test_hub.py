@@ -20,6 +20,7 @@ from safetensors.torch import load_file
 from d4rt import cli
 from d4rt.model import D4RT, D4RTConfig, hub, pretrained
 from d4rt.types import Queries
+from shared_paths import opend4rt_fixture_dir
 
 hf = pytest.importorskip("huggingface_hub")
 import huggingface_hub.constants  # noqa: E402
@@ -31,14 +32,6 @@ HEADS = {"points": "xyz_3d", "uv": "uv_2d", "normal": "normal", "visibility": "v
          "displacement": "displacement", "confidence": "confidence"}
 
 
-def _fixture_dir() -> Path:
-    shared = os.environ.get("D4RT_SHARED")
-    root = Path(shared) if shared else Path(__file__).resolve().parents[2] / "shared"
-    folder = root / "fixtures" / "opend4rt"
-    if not (folder / "opend4rt_tiny_state_dict.safetensors").is_file():
-        pytest.skip(f"OpenD4RT fixture not found in {folder} (set D4RT_SHARED)")
-    return folder
-
 
 def _etag(data: bytes, lfs: bool) -> str:
     """The Hub's ETag: sha256 for LFS files, git's blob sha1 otherwise."""
@@ -49,7 +42,7 @@ def _etag(data: bytes, lfs: bool) -> str:
 
 def _release_files() -> dict[str, bytes]:
     """OpenD4RT's release layout: <folder>/opend4rt.ckpt (a training pickle) + model.yaml."""
-    folder = _fixture_dir()
+    folder = opend4rt_fixture_dir()
     buffer = io.BytesIO()
     state = load_file(str(folder / "opend4rt_tiny_state_dict.safetensors"))
     torch.save({"model": state, "step": 7, "optimizer": {"lr": 1e-4}}, buffer)
@@ -100,7 +93,7 @@ def conversions(monkeypatch):
 
 
 def _assert_fixture_outputs(model):
-    folder = _fixture_dir()
+    folder = opend4rt_fixture_dir()
     inputs, outputs = np.load(folder / "inputs.npz"), np.load(folder / "outputs.npz")
     video = torch.from_numpy(inputs["video"]).permute(0, 1, 3, 4, 2)
     scene = model.encode(video, aspect_ratio=inputs["aspect_ratio"][:, 0])

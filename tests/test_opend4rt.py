@@ -3,9 +3,6 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -19,16 +16,7 @@ from d4rt.model.opend4rt import (
     read_state_dict,
 )
 from d4rt.types import Queries
-
-
-def _fixture_dir() -> Path:
-    shared = os.environ.get("D4RT_SHARED")
-    root = Path(shared) if shared else Path(__file__).resolve().parents[2] / "shared"
-    folder = root / "fixtures" / "opend4rt"
-    if not (folder / "opend4rt_tiny_state_dict.safetensors").is_file():
-        pytest.skip(f"OpenD4RT fixture not found in {folder} (set D4RT_SHARED)")
-    return folder
-
+from shared_paths import opend4rt_fixture_dir
 
 # our raw key -> their array suffix
 HEADS = {
@@ -70,7 +58,7 @@ def test_released_48_frame_layout():
 
 @pytest.fixture(scope="module")
 def fx():
-    folder = _fixture_dir()
+    folder = opend4rt_fixture_dir()
     torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
     load = {
         name: np.load(folder / f"{name}.npz")
