@@ -349,3 +349,38 @@ def test_square_pixels_take_the_geometric_mean_of_both_axes(random_model):
     np.testing.assert_allclose(square.intrinsics[:, 0, 0], f, rtol=1e-6)
     np.testing.assert_allclose(square.intrinsics[:, 1, 1], f, rtol=1e-6)
     np.testing.assert_allclose(square.world_to_cam, free.world_to_cam, atol=1e-9)
+
+
+class CountingOracle(OracleModel):
+    """The oracle, counting encode calls."""
+
+    encodes = 0
+
+    def encode(self, video, autocast: bool = False):
+        self.encodes += 1
+        return super().encode(video, autocast)
+
+
+@pytest.mark.parametrize("order", ["earliest", "spread"])
+def test_long_video_dense_tracking_encodes_each_chunk_once_forward(order):
+    """Algorithm 1 on 5 chunks: every round of a chunk runs on its one scene; only the final
+    backward sweep (tracks started in later chunks reaching back) encodes chunks again."""
+    clip = generate(SyntheticConfig(num_frames=20, height=24, width=32, num_tracks=8), seed=12)
+    model = CountingOracle(clip, max_frames=6)
+    rec = reconstruct(clip.video, model, overlap=2, resolution=(6, 8), progress=False)
+    chunks = len(plan_chunks(20, 6, 2))
+    assert chunks == 5 and model.encodes == chunks
+    model.encodes, before = 0, model.queries_decoded
+    dense = rec.track_all((6, 8), tracks_per_batch=16, order=order)
+    assert dense.stats["iterations"] > 2 * chunks  # many rounds ...
+    assert model.encodes <= 2 * chunks - 2  # ... yet a forward and a backward sweep at most
+    assert dense.stats["coverage"] == 1.0
+    assert model.queries_decoded - before == dense.stats["queries_issued"]
+    # every tracked frame of every dense track is the oracle's exact answer (one chunk's view)
+    direct = rec.track(dense.tracks.queries[:40])
+    known = np.isfinite(direct.points_cam).all(-1)
+    np.testing.assert_allclose(dense.tracks.points_cam[:40][known], direct.points_cam[known], atol=1e-5)
+    np.testing.assert_array_equal(np.isfinite(dense.tracks.points_cam[:40]).all(-1), known)
+    model.encodes = 0
+    rec.track([[0, 5.0, 5.0], [0, 20.0, 12.0]])  # frame-0 points: the forward sweep alone
+    assert model.encodes <= chunks  # (the last backward sweep left chunks 0 and 1 encoded)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Iterator
 
 import numpy as np
 import torch
@@ -21,7 +22,7 @@ from d4rt.geometry import invert_rigid
 from d4rt.pipeline.cameras import estimate_cameras
 from d4rt.pipeline.decoding import decode, encode, query_bar
 from d4rt.pipeline.maps import FrameMaps, announce_maps, count_map_queries, decode_maps, sample_colors
-from d4rt.pipeline.tracking import SceneTracker, Tracker
+from d4rt.pipeline.tracking import DenseSweep, SceneTracker, Tracker
 from d4rt.queries import frame_queries, grid_uv
 from d4rt.types import Queries, Reconstruction
 
@@ -143,6 +144,7 @@ class ChunkedTracker(Tracker):
         self.decode_options = decode_options
         self.num_frames, self.height, self.width = frames.shape[:3]
         self._scenes: dict[int, SceneTracker] = {}
+        self.queries_issued = 0  # track queries decoded so far, over all calls
 
     def _tracker(self, k: int) -> SceneTracker:
         """Chunk k's tracker; the two most recent chunk scenes stay encoded (a forward then
@@ -157,39 +159,24 @@ class ChunkedTracker(Tracker):
         return self._scenes[k]
 
     def decode_tracks(self, uv: torch.Tensor, t_src: torch.Tensor, world: bool = True) -> dict:
-        """Same contract as SceneTracker.decode_tracks, over the whole video."""
-        n, num_frames, count = uv.shape[0], self.num_frames, len(self.chunks)
-        stops = np.array([b for _, b in self.chunks])
-        home = np.searchsorted(stops, t_src.numpy(), side="right")
-        out = {
-            "points_cam": np.full((n, num_frames, 3), np.nan, np.float32),
-            "uv": np.full((n, num_frames, 2), np.nan, np.float32),
-            "visibility": np.zeros((n, num_frames), np.float32),
-            "confidence": np.zeros((n, num_frames), np.float32),
-            "points_world": np.full((n, num_frames, 3), np.nan, np.float32) if world else None,
-        }
-        written = np.zeros((n, num_frames), bool)
-        # seeds (normalised uv, global t, still tracked) per point, for each direction
-        forward = [uv.clone(), t_src.clone(), np.ones(n, bool)]
-        backward = [uv.clone(), t_src.clone(), np.ones(n, bool)]
-        for k in range(count):  # home chunk, then every later chunk
-            idx = np.flatnonzero((home <= k) & forward[2])
-            raw = self._decode(out, written, forward, idx, k, world)
-            self._handoff(forward, raw, idx, k, k + 1)
-            mine = home[idx] == k
-            self._handoff(backward, {key: v[mine] for key, v in raw.items() if v is not None},
-                          idx[mine], k, k - 1)
-        for k in range(count - 2, -1, -1):  # chunks before the home chunk
-            idx = np.flatnonzero((home > k) & backward[2])
-            raw = self._decode(out, written, backward, idx, k, world)
-            self._handoff(backward, raw, idx, k, k - 1)
-        return out
+        """Same contract as SceneTracker.decode_tracks, over the whole video: a forward sweep
+        over the chunks, then a backward one for points whose home chunk is not the first."""
+        block = _Block(self, uv, t_src, world)
+        for k in range(len(self.chunks)):
+            block.forward(k)
+        for k in range(len(self.chunks) - 2, -1, -1):
+            block.backward(k)
+        return block.out
+
+    def dense_sweep(self, world: bool) -> ChunkedSweep:
+        return ChunkedSweep(self, world)
 
     def _decode(self, out, written, seeds, idx, k, world):
-        a, _ = self.chunks[k]
+        a, b = self.chunks[k]
         if idx.size == 0:
             return {}
         raw = self._tracker(k).decode_tracks(seeds[0][idx], seeds[1][idx] - a, world=world)
+        self.queries_issued += idx.size * (b - a) * (2 if world else 1)
         self._write(out, written, raw, idx, k)
         return raw
 
@@ -224,3 +211,87 @@ class ChunkedTracker(Tracker):
             m = self.to_reference
             out["points_world"][g_rows, g_cols] = p @ m[:3, :3].T + m[:3, 3]
         written[g_rows, g_cols] = True
+
+
+class _Block:
+    """Tracks of N points across the chunks, decoded one chunk at a time: the outputs over
+    the whole video and the hand-off seeds (normalised uv, global t, still tracked) of each
+    direction. ``forward(k)`` for k = 0, 1, … then ``backward(k)`` for k = K−2, …, 0."""
+
+    def __init__(self, tracker: ChunkedTracker, uv: torch.Tensor, t_src: torch.Tensor, world: bool):
+        n, num_frames = uv.shape[0], tracker.num_frames
+        stops = np.array([b for _, b in tracker.chunks])
+        self.tracker, self.world = tracker, world
+        self.home = np.searchsorted(stops, t_src.numpy(), side="right")
+        self.out = {
+            "points_cam": np.full((n, num_frames, 3), np.nan, np.float32),
+            "uv": np.full((n, num_frames, 2), np.nan, np.float32),
+            "visibility": np.zeros((n, num_frames), np.float32),
+            "confidence": np.zeros((n, num_frames), np.float32),
+            "points_world": np.full((n, num_frames, 3), np.nan, np.float32) if world else None,
+        }
+        self.written = np.zeros((n, num_frames), bool)
+        self.ahead = [uv.clone(), t_src.clone(), np.ones(n, bool)]
+        self.behind = [uv.clone(), t_src.clone(), np.ones(n, bool)]
+
+    def forward(self, k: int) -> tuple[np.ndarray, dict]:
+        """Decode chunk k for the points at home there or handed on from before; returns
+        (their indices, chunk k's raw outputs)."""
+        tr = self.tracker
+        idx = np.flatnonzero((self.home <= k) & self.ahead[2])
+        raw = tr._decode(self.out, self.written, self.ahead, idx, k, self.world)
+        tr._handoff(self.ahead, raw, idx, k, k + 1)
+        mine = self.home[idx] == k
+        tr._handoff(self.behind, {key: v[mine] for key, v in raw.items() if v is not None},
+                    idx[mine], k, k - 1)
+        return idx, raw
+
+    def backward(self, k: int) -> None:
+        """Decode chunk k for points whose home chunk comes later."""
+        tr = self.tracker
+        idx = np.flatnonzero((self.home > k) & self.behind[2])
+        raw = tr._decode(self.out, self.written, self.behind, idx, k, self.world)
+        tr._handoff(self.behind, raw, idx, k, k - 1)
+
+
+class ChunkedSweep(DenseSweep):
+    """Algorithm 1 over a chunked video, each chunk encoded once in the forward sweep: in
+    chunk k the tracks started before are continued, then rounds seed the frames not yet
+    covered up to the chunk's end; a final backward sweep extends the tracks started in
+    later chunks to the frames before them (each chunk but the last two encoded once more)."""
+
+    def __init__(self, tracker: ChunkedTracker, world: bool):
+        super().__init__(tracker, world)
+        self.k, self.issued_before = 0, tracker.queries_issued
+
+    def stages(self) -> Iterator[int]:
+        for k, (_, stop) in enumerate(self.tracker.chunks):
+            self.k = k
+            yield stop
+
+    def _full(self, idx: np.ndarray, raw: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Chunk k's (uv, visibility) of points idx spread over the whole video's frames."""
+        a, b = self.tracker.chunks[self.k]
+        uv = np.zeros((idx.size, self.tracker.num_frames, 2), np.float32)
+        visibility = np.zeros((idx.size, self.tracker.num_frames), np.float32)
+        if idx.size:
+            uv[:, a:b], visibility[:, a:b] = raw["uv"], raw["visibility"]
+        return uv, visibility
+
+    def continued(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        for block in self.blocks:
+            idx, raw = block.forward(self.k)
+            if idx.size:  # some of the block's points reached this chunk
+                yield self._full(idx, raw)
+
+    def start(self, uv: torch.Tensor, t_src: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        block = _Block(self.tracker, uv, t_src, self.world)
+        self.blocks.append(block)
+        return self._full(*block.forward(self.k))
+
+    def finish(self) -> list[dict]:
+        for k in range(len(self.tracker.chunks) - 2, -1, -1):
+            for block in self.blocks:
+                block.backward(k)
+        self.queries = self.tracker.queries_issued - self.issued_before
+        return [block.out for block in self.blocks]

@@ -4,6 +4,7 @@ the occupancy-grid scheduler (paper Algorithm 1)."""
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import torch
@@ -29,6 +30,10 @@ class Tracker:
     def track_all(self, grid, **options) -> DenseTracks:
         """Algorithm 1 on a (T, h, w) grid; options of :func:`track_all_pixels`."""
         return track_all_pixels(self, check_size(grid, "resolution"), **options)
+
+    def dense_sweep(self, world: bool) -> DenseSweep:
+        """How Algorithm 1 visits this tracker (one stage: every frame)."""
+        return DenseSweep(self, world)
 
 
 def check_size(size, name: str) -> tuple[int, int]:
@@ -108,6 +113,33 @@ def _to_tracks(pts: np.ndarray, raw: dict, height: int, width: int) -> Tracks:
                   uv_px=uv_px, visibility=raw["visibility"], confidence=raw["confidence"])
 
 
+class DenseSweep:
+    """How Algorithm 1 visits a tracker's frames: in stages, each a limit below which
+    pixels may be seeded; a single scene is one stage holding every frame. Subclasses (long
+    videos) continue earlier tracks into each stage and finish them at the end."""
+
+    def __init__(self, tracker, world: bool):
+        self.tracker, self.world, self.blocks, self.queries = tracker, world, [], 0
+
+    def stages(self) -> Iterator[int]:
+        yield self.tracker.num_frames
+
+    def continued(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(uv (n,T,2), visibility (n,T)) of earlier tracks entering this stage."""
+        return iter(())
+
+    def start(self, uv: torch.Tensor, t_src: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """Start tracks at uv (n,2) in frames t_src (n,); their (uv, visibility) so far."""
+        raw = self.tracker.decode_tracks(uv, t_src, world=self.world)
+        self.blocks.append(raw)
+        self.queries += len(uv) * self.tracker.num_frames * (2 if self.world else 1)
+        return raw["uv"], raw["visibility"]
+
+    def finish(self) -> list[dict]:
+        """The raw full-video outputs of every started block, in start order."""
+        return self.blocks
+
+
 def track_all_pixels(
     tracker,
     grid: tuple[int, int],
@@ -125,7 +157,8 @@ def track_all_pixels(
     the query pixels and every pixel a track passes through while visible. ``order``:
     "earliest" seeds each round from the earliest frame with unvisited pixels (seeds of
     one frame are distinct surface points, so no two tracks of a round repeat each other:
-    the fewest queries); "spread" samples across all frames (seeded by ``seed``).
+    the fewest queries); "spread" samples across all frames (seeded by ``seed``). A long
+    video is visited chunk by chunk (:class:`DenseSweep`), each chunk encoded once.
     """
     if order not in ("earliest", "spread"):
         raise ValueError(f"order must be 'earliest' or 'spread', got {order!r}")
@@ -134,40 +167,50 @@ def track_all_pixels(
     h, w = grid
     num_frames = tracker.num_frames
     occupancy = geometry.OccupancyGrid(num_frames, h, w)
-    total = num_frames * h * w
-    chunks, decode_s, sched_s, rounds = [], 0.0, 0.0, 0
-    bar = tqdm(total=total, desc="dense tracking", disable=not progress, unit="px")
-    while occupancy.remaining() > 0:
-        t0 = time.perf_counter()
-        seeds = np.asarray(occupancy.sample_earliest(tracks_per_batch) if order == "earliest"
-                           else occupancy.sample_unvisited(tracks_per_batch, seed + rounds))
-        t1 = time.perf_counter()
-        uv = torch.from_numpy(np.stack([(seeds[:, 2] + 0.5) / w, (seeds[:, 1] + 0.5) / h], -1)).float()
-        raw = tracker.decode_tracks(uv, torch.from_numpy(seeds[:, 0].astype(np.int64)), world=world)
-        t2 = time.perf_counter()
-        before = occupancy.remaining()
-        occupancy.mark(seeds)
-        uv_t, visible = raw["uv"], raw["visibility"] > visibility_threshold
+    sweep = tracker.dense_sweep(world)
+    starts, decode_s, sched_s, rounds = [], 0.0, 0.0, 0
+    bar = tqdm(total=num_frames * h * w, desc="dense tracking", disable=not progress, unit="px")
+
+    def mark(uv_t, visibility):
+        visible = visibility > visibility_threshold
         visible &= ((uv_t >= 0) & (uv_t < 1)).all(-1)  # a track outside the frame marks nothing
         occupancy.mark_visible(np.where(visible[..., None], uv_t, 0.0), visible)
-        sched_s += (t1 - t0) + (time.perf_counter() - t2)
-        decode_s += t2 - t1
-        bar.update(before - occupancy.remaining())
-        pts = np.stack([seeds[:, 0], (seeds[:, 2] + 0.5) * tracker.width / w,
-                        (seeds[:, 1] + 0.5) * tracker.height / h], -1).astype(np.float64)
-        chunks.append(_to_tracks(pts, raw, tracker.height, tracker.width))
-        rounds += 1
+
+    for limit in sweep.stages():
+        for uv_t, visibility in sweep.continued():
+            before = occupancy.remaining()
+            mark(uv_t, visibility)
+            bar.update(before - occupancy.remaining())
+        while occupancy.remaining_per_frame()[:limit].sum() > 0:
+            t0 = time.perf_counter()
+            seeds = _seeds(occupancy, tracks_per_batch, order, seed + rounds, limit)
+            t1 = time.perf_counter()
+            uv = torch.from_numpy(np.stack([(seeds[:, 2] + 0.5) / w, (seeds[:, 1] + 0.5) / h], -1)).float()
+            uv_t, visibility = sweep.start(uv, torch.from_numpy(seeds[:, 0].astype(np.int64)))
+            t2 = time.perf_counter()
+            before = occupancy.remaining()
+            occupancy.mark(seeds)
+            mark(uv_t, visibility)
+            sched_s += (t1 - t0) + (time.perf_counter() - t2)
+            decode_s += t2 - t1
+            bar.update(before - occupancy.remaining())
+            starts.append(np.stack([seeds[:, 0], (seeds[:, 2] + 0.5) * tracker.width / w,
+                                    (seeds[:, 1] + 0.5) * tracker.height / h], -1).astype(np.float64))
+            rounds += 1
+    t0 = time.perf_counter()
+    blocks = sweep.finish()
+    decode_s += time.perf_counter() - t0
     bar.close()
-    tracks = Tracks(**{k: (None if getattr(chunks[0], k) is None else
-                           np.concatenate([getattr(c, k) for c in chunks]))
+    parts = [_to_tracks(pts, raw, tracker.height, tracker.width) for pts, raw in zip(starts, blocks)]
+    tracks = Tracks(**{k: (None if getattr(parts[0], k) is None else
+                           np.concatenate([getattr(c, k) for c in parts]))
                        for k in Tracks.__dataclass_fields__})
-    n = len(tracks.queries)
     return DenseTracks(
         tracks=tracks,
         grid=(num_frames, h, w),
         stats={
-            "tracks_started": n,
-            "queries_issued": n * num_frames * (2 if world else 1),
+            "tracks_started": len(tracks.queries),
+            "queries_issued": sweep.queries,
             "naive_queries": num_frames * num_frames * h * w,
             "coverage": float(occupancy.coverage()),
             "iterations": rounds,
@@ -175,3 +218,14 @@ def track_all_pixels(
             "scheduler_seconds": sched_s,
         },
     )
+
+
+def _seeds(occupancy, n: int, order: str, seed: int, limit: int) -> np.ndarray:
+    """Up to n unvisited (t, y, x) pixels in frames < limit (earliest first, or spread)."""
+    seeds = np.asarray(occupancy.sample_unvisited(n, seed) if order == "spread" else
+                       occupancy.sample_earliest(n))
+    seeds = seeds[seeds[:, 0] < limit]
+    if len(seeds) == 0:  # "spread" drew only later frames: the earliest are below the limit
+        seeds = np.asarray(occupancy.sample_earliest(n))
+        seeds = seeds[seeds[:, 0] < limit]
+    return seeds
