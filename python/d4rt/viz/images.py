@@ -75,16 +75,19 @@ def pick_tracks(n: int, most: int) -> np.ndarray:
 
 
 def draw_tracks(video: np.ndarray, uv_px: np.ndarray, visibility: np.ndarray, *,
-                max_tracks: int = 64, tail: int = 24, radius: int = 3,
+                max_tracks: int | None = None, tail: int = 24, radius: int = 3,
                 threshold: float = 0.5) -> Iterator[np.ndarray]:
     """Yield the (H,W,3) uint8 frames of ``video`` with tracks drawn over them, one at a time.
 
-    At most ``max_tracks`` tracks (evenly chosen), each in its own colour, with its path over
+    At most ``max_tracks`` tracks (evenly chosen; default one per 32×32 pixels of the frame,
+    from 8 up to 64), each in its own colour, with its path over
     the last ``tail`` frames: solid where the point is visible (probability > threshold),
     thin and faded where it is occluded; the current point is a filled dot when visible,
     a hollow ring when occluded. uv_px (N,T,2) continuous pixels (pixel (i, j) has its
     centre at (i + 0.5, j + 0.5)); visibility (N,T).
     """
+    if max_tracks is None:
+        max_tracks = int(np.clip(video.shape[1] * video.shape[2] // 32**2, 8, 64))
     keep = pick_tracks(len(uv_px), max_tracks)
     uv_px = np.asarray(uv_px, np.float64)[keep] - 0.5  # Pillow draws pixel i centred at i
     visible = np.asarray(visibility)[keep] > threshold
