@@ -147,11 +147,10 @@ class ChunkedTracker(Tracker):
         self.queries_issued = 0  # track queries decoded so far, over all calls
 
     def _tracker(self, k: int) -> SceneTracker:
-        """Chunk k's tracker; the two most recent chunk scenes stay encoded (a forward then
-        backward sweep, and consecutive dense-tracking rounds, reuse them)."""
+        """Chunk k's tracker: one chunk's scene is held at a time (the sweeps visit the
+        chunks in order, so each is encoded once per sweep)."""
         if k not in self._scenes:
-            if len(self._scenes) == 2:
-                self._scenes.pop(next(iter(self._scenes)))
+            self._scenes.clear()  # free the previous scene before encoding the next
             a, b = self.chunks[k]
             scene = encode(self.model, self.frames[a:b], autocast=self.decode_options["autocast"])
             self._scenes[k] = SceneTracker(self.model, scene, reference=0,
@@ -258,7 +257,8 @@ class ChunkedSweep(DenseSweep):
     """Algorithm 1 over a chunked video, each chunk encoded once in the forward sweep: in
     chunk k the tracks started before are continued, then rounds seed the frames not yet
     covered up to the chunk's end; a final backward sweep extends the tracks started in
-    later chunks to the frames before them (each chunk but the last two encoded once more)."""
+    later chunks to the frames before them (each chunk but the last encoded once more).
+    Encode calls per ``track_all``: at most 2K − 1 for K chunks, however many rounds."""
 
     def __init__(self, tracker: ChunkedTracker, world: bool):
         super().__init__(tracker, world)
