@@ -243,3 +243,19 @@ def test_weights_cli_list_and_download(cache, capsys, conversions):
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("tiny-test"))
     assert "converted" in line
     assert cli.main(["weights", "download", "nope"]) == 1
+
+
+def test_bf16_reads_tensor_by_tensor_and_matches_a_plain_cast(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    from d4rt.model.pretrained import read_safetensors_as
+
+    state = {"a": torch.randn(3, 4), "b": torch.arange(5), "c": torch.randn(2, dtype=torch.float64),
+             "empty": torch.zeros(0)}
+    save_file(state, str(tmp_path / "w.safetensors"))
+    read = read_safetensors_as(tmp_path / "w.safetensors", torch.bfloat16)
+    plain = load_file(str(tmp_path / "w.safetensors"))
+    assert set(read) == set(state)
+    for key, value in plain.items():
+        expected = value.to(torch.bfloat16) if value.is_floating_point() else value
+        assert read[key].dtype == expected.dtype and torch.equal(read[key], expected), key

@@ -35,6 +35,12 @@ def convert_uv(uv: torch.Tensor, src: str, dst: str, width: int, height: int) ->
     return (px + 0.5) / size if dst == "pixel_centre" else px / (size - 1).clamp(min=1)
 
 
+def check_dtype(dtype) -> None:
+    """Raise unless ``dtype`` is a floating-point torch.dtype (the ``dtype=`` of loading)."""
+    if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+        raise ValueError(f"dtype must be a floating torch.dtype or None, got {dtype!r}")
+
+
 def _init_weights(module: nn.Module) -> None:
     if isinstance(module, (nn.Linear, nn.Conv3d)):
         nn.init.trunc_normal_(module.weight, std=0.02)
@@ -364,8 +370,7 @@ class D4RT(nn.Module):
         copying them (built on the meta device, then assigned), so memory-mapped tensors stay
         mapped. ``dtype`` casts the floating-point tensors one by one (e.g. torch.bfloat16)."""
         if dtype is not None:
-            if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
-                raise ValueError(f"dtype must be a floating torch.dtype or None, got {dtype!r}")
+            check_dtype(dtype)
             state_dict = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state_dict.items()}
         with torch.device("meta"):
             model = cls(config)
