@@ -43,3 +43,19 @@ def test_real_video_with_the_default_model(tmp_path):
     assert rec.video_size == (384, 672) and rec.depth.shape == (6, 48, 84)
     assert np.isfinite(rec.points).all() and (rec.depth > 0).mean() > 0.9
     assert rec.camera_ok.all() and np.isfinite(rec.intrinsics).all()
+
+
+def test_default_model_knows_square_pixels_from_the_aspect_input():
+    """Trained with each crop's aspect as input, the embedded model's fx/fy stays near 1 on
+    held-out square-pixel clips (the model trained without it predicted ≈ 1.29)."""
+    import d4rt
+    from d4rt.data.synthetic import SyntheticConfig, generate, split_seeds
+    from d4rt.eval.runners import SYNTHETIC_TEST_CONFIG
+
+    ratios = []
+    for seed in split_seeds("test")[:4]:
+        clip = generate(SyntheticConfig(**SYNTHETIC_TEST_CONFIG), seed)
+        rec = d4rt.reconstruct(clip.video, load_default("cpu"), maps=False, square_pixels=False,
+                               progress=False)
+        ratios.append(np.median(rec.intrinsics[:, 0, 0] / rec.intrinsics[:, 1, 1]))
+    assert 0.85 < np.median(ratios) < 1.2, ratios

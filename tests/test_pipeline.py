@@ -343,8 +343,8 @@ def test_layers_talk_downward_only():
 
 def test_square_pixels_take_the_geometric_mean_of_both_axes(random_model):
     clip = generate(SyntheticConfig(num_frames=4, height=24, width=32, num_tracks=8), seed=6)
-    free = reconstruct(clip.video, random_model, progress=False)
-    square = reconstruct(clip.video, random_model, square_pixels=True, progress=False)
+    free = reconstruct(clip.video, random_model, square_pixels=False, progress=False)
+    square = reconstruct(clip.video, random_model, progress=False)  # the default
     f = np.sqrt(free.intrinsics[:, 0, 0] * free.intrinsics[:, 1, 1])
     np.testing.assert_allclose(square.intrinsics[:, 0, 0], f, rtol=1e-6)
     np.testing.assert_allclose(square.intrinsics[:, 1, 1], f, rtol=1e-6)

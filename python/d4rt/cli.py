@@ -98,8 +98,8 @@ def _add_reconstruct_options(p: argparse.ArgumentParser, many: bool = False) -> 
     p.add_argument("--batch-size", type=_positive, help="queries per decoder batch")
     p.add_argument("--fp32", action="store_true", help="disable bf16 autocast")
     p.add_argument("--robust-cameras", action="store_true", help="Huber IRLS pose fits")
-    p.add_argument("--square-pixels", action="store_true",
-                   help="one focal length for both axes (cameras with square pixels)")
+    p.add_argument("--separate-focals", action="store_true",
+                   help="estimate fx and fy separately (default: one focal length, square pixels)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -119,7 +119,7 @@ def _reconstruct(args, points=None, *, video_path=None, model=None, maps: bool =
     rec = reconstruct(video, model, resolution=args.resolution, reference=args.reference,
                       chunk_length=args.chunk_length, overlap=args.overlap, batch_size=args.batch_size,
                       autocast=False if args.fp32 else None, robust_cameras=args.robust_cameras,
-                      square_pixels=args.square_pixels, progress=not args.quiet, maps=maps, **options)
+                      square_pixels=not args.separate_focals, progress=not args.quiet, maps=maps, **options)
     return video, rec
 
 

@@ -50,15 +50,15 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
                              "(MonST3R's evaluation list)")
     parser.add_argument("--method", default=None, help="method name in the tables")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    parser.add_argument("--square-pixels", action="store_true",
-                        help="one focal length for both axes (d4rt.reconstruct(square_pixels=True))")
+    parser.add_argument("--separate-focals", action="store_true",
+                        help="estimate fx and fy separately (d4rt.reconstruct(square_pixels=False))")
     parser.add_argument("--device", default="auto",
                         help="auto (CUDA when available, else CPU), cpu, cuda or cuda:N")
     return parser
 
 
 def _model_clip_fn(model_path: str | None, device: str = "auto",
-                   square_pixels: bool = False) -> Callable[[Any], Any]:
+                   square_pixels: bool = True) -> Callable[[Any], Any]:
     """``clip -> Reconstruction`` of its video through the public API (imported on use).
     Maps are decoded at the video's own resolution, where the benchmarks' ground truth is."""
     import d4rt
@@ -87,7 +87,7 @@ def run_eval(args: argparse.Namespace) -> int:
         return 2
     stand_in = {"oracle": oracle_reconstruction, "baseline": static_baseline_reconstruction}.get(args.model)
     method = args.method or (args.model or "d4rt") + (" static tracks" if args.static_tracks else "")
-    reconstruct = stand_in or _model_clip_fn(args.model, args.device, args.square_pixels)
+    reconstruct = stand_in or _model_clip_fn(args.model, args.device, not args.separate_focals)
     recon = (lambda clip: static_tracks(reconstruct(clip))) if args.static_tracks else reconstruct
     run = run_benchmark(clips, reconstruct_clip_fn=recon, benchmark=args.benchmark,
                         method=method, total=count, progress=not args.no_progress).to_dict()

@@ -55,7 +55,7 @@ def estimate_cameras(
     reference: int = 0,
     grid: tuple[int, int] = (16, 16),
     robust: bool = False,
-    square_pixels: bool = False,
+    square_pixels: bool = True,
     batch_size: int | None = None,
     autocast: bool = True,
     progress: bool = True,

@@ -68,7 +68,7 @@ def reconstruct(
     reference: int = 0,
     camera_grid: tuple[int, int] = (16, 16),
     robust_cameras: bool = False,
-    square_pixels: bool = False,
+    square_pixels: bool = True,
     chunk_length: int | None = None,
     overlap: int | None = None,
     keep_ratio: float = 0.85,
@@ -90,8 +90,9 @@ def reconstruct(
     and tracking only, see :func:`track`). device: "auto", "cpu", "cuda",
     "cuda:N" (None: a given model's own device, else auto); outputs come back as host numpy
     arrays. autocast: bf16 (None: where the device runs it fast; False: fp32).
-    square_pixels: one focal length for both axes (the geometric mean of the per-axis
-    estimates, in pixels). reference: frame whose camera is the world. Videos longer than the model's clip (or
+    square_pixels: one focal length for both axes, the geometric mean of the per-axis
+    estimates in pixels (default; it scores better on held-out clips, and most cameras
+    have square pixels); False estimates fx and fy separately. reference: frame whose camera is the world. Videos longer than the model's clip (or
     than ``chunk_length``) are cut into chunks overlapping by ``overlap`` frames and
     aligned by Sim(3) on the ``keep_ratio`` most confident overlap points. Peak memory:
     the output arrays plus one chunk's scene and one decoded batch.
