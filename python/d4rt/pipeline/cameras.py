@@ -63,8 +63,7 @@ def estimate_cameras(
 ) -> Cameras:
     """Intrinsics and poses of the first ``num_frames`` (default all) frames of ``scene``,
     world = camera ``reference``. ``square_pixels``: one focal length per frame for both
-    axes, the geometric mean of the per-axis estimates in pixels (cameras known to have
-    square pixels)."""
+    axes, the geometric mean of the per-axis estimates in pixels (False: fx, fy apart)."""
     num_frames = num_frames or scene.num_frames
     uv = grid_uv(*grid)
     n = uv.shape[0]

@@ -92,9 +92,10 @@ def reconstruct(
     arrays. autocast: bf16 (None: where the device runs it fast; False: fp32).
     square_pixels: one focal length for both axes, the geometric mean of the per-axis
     estimates in pixels (default; it scores better on held-out clips, and most cameras
-    have square pixels); False estimates fx and fy separately. reference: frame whose camera is the world. Videos longer than the model's clip (or
-    than ``chunk_length``) are cut into chunks overlapping by ``overlap`` frames and
-    aligned by Sim(3) on the ``keep_ratio`` most confident overlap points. Peak memory:
+    have square pixels); False estimates fx and fy separately. reference: frame whose
+    camera is the world. Videos longer than the model's clip (or than ``chunk_length``)
+    are cut into chunks overlapping by ``overlap`` frames and aligned by Sim(3) on the
+    ``keep_ratio`` most confident overlap points. Peak memory:
     the output arrays plus one chunk's scene and one decoded batch.
     """
     frames = as_video(video, stride=stride, max_frames=max_frames)
