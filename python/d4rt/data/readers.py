@@ -81,41 +81,69 @@ def read_video(path: str | Path, stride: int = 1, max_frames: int | None = None)
         files = list_images(path)
         if not files:
             raise ValueError(f"folder {str(path)!r} holds no images ({', '.join(IMAGE_SUFFIXES)})")
-        frames = [read_image(files[i]) for i in _select(len(files), stride, max_frames)]
-    elif path.is_file():
-        frames = _read_video_file(path, stride, max_frames)
-    else:
-        raise ValueError(f"no such video file or folder: {str(path)!r}")
-    shapes = {f.shape for f in frames}
-    if len(shapes) != 1:
-        raise ValueError(f"frames of {str(path)!r} differ in size: {sorted(shapes)}")
-    video = np.empty((len(frames), *frames[0].shape), frames[0].dtype)
-    for i in range(len(frames)):  # frame by frame, releasing each: peak ≈ one video, not two
-        video[i], frames[i] = frames[i], None
-    return video
+        chosen = _select(len(files), stride, max_frames)
+        return _stack_frames((read_image(files[i]) for i in chosen), len(chosen), path)
+    if path.is_file():
+        return _read_video_file(path, stride, max_frames)
+    raise ValueError(f"no such video file or folder: {str(path)!r}")
 
 
-def _read_video_file(path: Path, stride: int, max_frames: int | None) -> list[np.ndarray]:
-    import imageio.v3 as iio
+class FrameError(ValueError):
+    """Frames that were read but cannot form one video (none, or of different sizes)."""
+
+
+def _stack_frames(frames, capacity: int | None, path: Path) -> np.ndarray:
+    """(T, H, W, 3) array of ``frames`` copied in one at a time into an array allocated for
+    ``capacity`` (doubled when more arrive): peak memory ≈ one copy of the video, never a
+    list of frames beside the stacked array (glibc keeps freed frame buffers resident)."""
+    out, count = None, 0
+    for frame in frames:
+        if out is None:
+            out = np.empty((max(capacity or 16, 1), *frame.shape), frame.dtype)
+        elif frame.shape != out.shape[1:]:
+            raise FrameError(f"frames of {str(path)!r} differ in size: {out.shape[1:]} and {frame.shape}")
+        if count == len(out):
+            grown = np.empty((2 * count, *out.shape[1:]), out.dtype)
+            grown[:count] = out
+            out = grown
+        out[count] = frame
+        count += 1
+    if out is None:
+        raise FrameError(f"video {str(path)!r} holds no frames")
+    return out[:count]
+
+
+def _read_video_file(path: Path, stride: int, max_frames: int | None) -> np.ndarray:
+    import imageio.v2 as iio
 
     if path.stat().st_size == 0:
         raise ValueError(f"cannot read video {str(path)!r}: the file is empty (0 bytes)")
-    frames: list[np.ndarray] = []
-    try:
-        for i, frame in enumerate(iio.imiter(path)):
-            if max_frames is not None and len(frames) >= max_frames:
+
+    def frames(reader):
+        kept = 0
+        for i, frame in enumerate(reader):
+            if max_frames is not None and kept >= max_frames:
                 break
             if i % stride == 0:
                 frame = np.asarray(frame)
                 if frame.ndim == 2:
                     frame = np.repeat(frame[..., None], 3, -1)
-                frames.append(np.ascontiguousarray(frame[..., :3]).astype(np.uint8))
+                kept += 1
+                yield frame[..., :3].astype(np.uint8, copy=False)
+
+    try:
+        reader = iio.get_reader(path)
+        try:
+            total = reader.count_frames() if hasattr(reader, "count_frames") else None
+            capacity = len(_select(total, stride, max_frames)) if total else None
+            return _stack_frames(frames(reader), capacity, path)
+        finally:
+            reader.close()
+    except FrameError:
+        raise
     except Exception as err:  # imageio raises many types (and ffmpeg's whole log) for broken files
         reason = next((line.strip() for line in str(err).splitlines() if line.strip()), type(err).__name__)
         raise ValueError(f"cannot read video {str(path)!r}: not a readable video file ({reason})") from None
-    if not frames:
-        raise ValueError(f"video {str(path)!r} holds no frames")
-    return frames
 
 
 def _k_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
