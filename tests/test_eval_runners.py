@@ -295,3 +295,20 @@ def test_pose_auc_under_both_protocols_and_one_frame_clip():
     one = make_clip(13, t=1)
     s1 = run_benchmark([one], reconstruct_clip_fn=oracle_reconstruction, progress=False).summary
     assert s1["pose"]["degenerate_sequences"] == 1 and np.isnan(s1["pose"]["auc_30"])
+
+
+def test_model_runs_decode_only_the_maps_a_benchmark_scores(monkeypatch):
+    import d4rt
+    from d4rt.eval import cli as eval_cli
+
+    assert eval_cli.maps_for(BENCHMARKS["synthetic"]) == ("depth", "points")
+    assert eval_cli.maps_for(BENCHMARKS["sintel"]) == ("depth", "points")
+    assert eval_cli.maps_for(BENCHMARKS["tapvid3d"]) == ()
+    seen = []
+    monkeypatch.setattr(d4rt, "reconstruct", lambda video, model, **kw: seen.append(kw))
+    monkeypatch.setattr("d4rt.cli.load_model", lambda path, device: None)
+    clip = SimpleNamespace(video=np.zeros((2, 16, 16, 3), np.uint8))
+    eval_cli._model_clip_fn(None, outputs=())(clip)
+    eval_cli._model_clip_fn(None, outputs=("depth",))(clip)
+    assert seen[0]["maps"] is False and "outputs" not in seen[0]
+    assert seen[1]["outputs"] == ("depth",) and seen[1]["resolution"] == "original"

@@ -18,6 +18,7 @@ import numpy as np
 
 from d4rt.eval.runners import (
     BENCHMARKS,
+    BenchmarkSpec,
     DatasetNotFoundError,
     load_clips,
     oracle_reconstruction,
@@ -57,19 +58,27 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
     return parser
 
 
-def _model_clip_fn(model_path: str | None, device: str = "auto",
-                   square_pixels: bool = True) -> Callable[[Any], Any]:
-    """``clip -> Reconstruction`` of its video through the public API (imported on use).
-    Maps are decoded at the video's own resolution, where the benchmarks' ground truth is."""
+def maps_for(spec: BenchmarkSpec) -> tuple[str, ...]:
+    """The maps a benchmark scores: depth for video depth, points for point clouds (none
+    for a tracking-only benchmark: its clips are reconstructed without maps)."""
+    return tuple(name for name, used in (("depth", spec.eval_depth), ("points", spec.eval_pointcloud))
+                 if used)
+
+
+def _model_clip_fn(model_path: str | None, device: str = "auto", square_pixels: bool = True,
+                   outputs: tuple[str, ...] = ("depth", "points")) -> Callable[[Any], Any]:
+    """``clip -> Reconstruction`` of its video through the public API (imported on use),
+    decoding only ``outputs`` (none: cameras and tracks only). Maps are decoded at the
+    video's own resolution, where the benchmarks' ground truth is."""
     import d4rt
     from d4rt.cli import load_model
 
     model = load_model(model_path, device)
+    maps = {"outputs": outputs} if outputs else {"maps": False}
 
     def reconstruct(clip):
         return d4rt.reconstruct(np.asarray(clip.video), model, resolution="original",
-                                outputs=("depth", "confidence", "points"),
-                                square_pixels=square_pixels, progress=False)
+                                square_pixels=square_pixels, progress=False, **maps)
 
     return reconstruct
 
@@ -87,7 +96,8 @@ def run_eval(args: argparse.Namespace) -> int:
         return 2
     stand_in = {"oracle": oracle_reconstruction, "baseline": static_baseline_reconstruction}.get(args.model)
     method = args.method or (args.model or "d4rt") + (" static tracks" if args.static_tracks else "")
-    reconstruct = stand_in or _model_clip_fn(args.model, args.device, not args.separate_focals)
+    reconstruct = stand_in or _model_clip_fn(args.model, args.device, not args.separate_focals,
+                                             maps_for(BENCHMARKS[args.benchmark]))
     recon = (lambda clip: static_tracks(reconstruct(clip))) if args.static_tracks else reconstruct
     run = run_benchmark(clips, reconstruct_clip_fn=recon, benchmark=args.benchmark,
                         method=method, total=count, progress=not args.no_progress).to_dict()
