@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from d4rt.weights import load_model
+
 
 def _size(text: str) -> tuple[int, int]:
     try:
@@ -34,19 +36,6 @@ def _outputs(text: str) -> tuple[str, ...]:
 def add_device_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto",
                    help="auto (CUDA when available, else CPU), cpu, cuda or cuda:N (default auto)")
-
-
-def load_model(path: str | None, device: str):
-    """The model of ``--model`` (default: the embedded one) on ``--device``."""
-    from d4rt.device import resolve_device
-
-    if path is None:
-        from d4rt.weights import load_default
-
-        return load_default(device)
-    from d4rt.model import D4RT
-
-    return D4RT.from_pretrained(path, device=resolve_device(device)).eval()
 
 
 def _points(text: str) -> np.ndarray:

@@ -71,7 +71,7 @@ def _model_clip_fn(model_path: str | None, device: str = "auto", square_pixels: 
     decoding only ``outputs`` (none: cameras and tracks only). Maps are decoded at the
     video's own resolution, where the benchmarks' ground truth is."""
     import d4rt
-    from d4rt.cli import load_model
+    from d4rt.weights import load_model
 
     model = load_model(model_path, device)
     maps = {"outputs": outputs} if outputs else {"maps": False}

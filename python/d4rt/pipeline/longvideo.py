@@ -10,7 +10,6 @@ the first chunk holding it.
 
 from __future__ import annotations
 
-import time
 import warnings
 from collections.abc import Iterator
 
@@ -62,12 +61,9 @@ def reconstruct_chunked(frames, model, *, grid, outputs, reference, chunk_length
     bar = None
     for k, (a, b) in enumerate(chunks):
         scene = encode(model, frames[a:b], autocast=decode_options["autocast"])
-        started = time.perf_counter()
         cams = estimate_cameras(model, scene, reference=0, **camera_options, **decode_options)
         if bar is None:
-            grid_h, grid_w = camera_options["grid"]
-            rate = 2 * (b - a) * grid_h * grid_w / (time.perf_counter() - started)
-            announce_maps(num_frames, grid, outputs, total, rate, progress)
+            announce_maps(num_frames, grid, outputs, total, cams.queries_per_second, progress)
             bar = query_bar(total, f"maps ({len(chunks)} chunks)", progress)
         if k > 0:
             here = _alignment_points(model, scene, range(handover[2] - a), decode_options)

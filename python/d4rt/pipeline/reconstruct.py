@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from d4rt.device import default_autocast, resolve_device
@@ -117,13 +115,11 @@ def reconstruct(
                                    chunk_length=limit, overlap=overlap, keep_ratio=keep_ratio,
                                    camera_options=cameras, decode_options=options)
     scene = encode(model, frames, autocast=autocast)
-    started = time.perf_counter()
     cams = estimate_cameras(model, scene, reference=reference, num_frames=num_frames,
                             **cameras, **options)
-    rate = 2 * num_frames * camera_grid[0] * camera_grid[1] / (time.perf_counter() - started)
     arrays = FrameMaps.allocate(num_frames, grid, outputs)
     total = count_map_queries(num_frames, grid, outputs)
-    announce_maps(num_frames, grid, outputs, total, rate, progress)
+    announce_maps(num_frames, grid, outputs, total, cams.queries_per_second, progress)
     with query_bar(total, "maps", progress) as bar:
         decode_maps(model, scene, arrays, frames=range(num_frames), rows=range(num_frames),
                     reference=reference, decode_options=options, bar=bar)

@@ -20,6 +20,16 @@ def load_default(device=None):
     return _load(str(resolve_device(device)))
 
 
+def load_model(name_or_path: str | None, device=None):
+    """The model a command's ``--model`` names (None: the embedded default) on ``device``."""
+    if name_or_path is None:
+        return load_default(device)
+    from d4rt.device import resolve_device
+    from d4rt.model import D4RT
+
+    return D4RT.from_pretrained(name_or_path, device=resolve_device(device))
+
+
 @lru_cache(maxsize=4)
 def _load(device: str):
     from d4rt.model import D4RT
