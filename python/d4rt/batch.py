@@ -141,6 +141,7 @@ def run(
     if group:
         gathered = [None] * size
         torch.distributed.gather_object(outcomes, gathered if rank == 0 else None, dst=0)
+        torch.distributed.barrier()  # a rank destroying the group mid-gather can hang (torch 2.6 gloo)
         torch.distributed.destroy_process_group()
         if rank != 0:
             return outcomes
