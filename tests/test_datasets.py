@@ -3,13 +3,27 @@ ships it, read back, and the conventions (units, axes, invalid depth) checked; t
 `d4rt data prepare` command (resumable)."""
 
 import gzip
+import io
 import json
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from d4rt.data.datasets import blendedmvs, co3d, dataset, mvs_synth, scannet, scannetpp, tartanair, vkitti2
+from d4rt.data.datasets import (
+    blendedmvs,
+    co3d,
+    dataset,
+    dynamic_replica,
+    kubric,
+    mvs_synth,
+    pointodyssey,
+    scannet,
+    scannetpp,
+    tartanair,
+    vkitti2,
+    waymo,
+)
 from d4rt.data.datasets.common import NoFrames, quaternion_matrix, read_exr, read_pfm, write_exr, write_pfm
 from d4rt.data.prepare import prepare
 from d4rt.data.readers import write_float16_png
@@ -259,3 +273,167 @@ def test_paper_mixture_config_parses():
     assert cfg.model["preset"] == "giant" and cfg.fsdp and cfg.init["encoder"] == "videomae"
     prepared = {Path(s["root"]).name for s in cfg.data if s["kind"] == "clips"}
     assert prepared == set(DATASETS)
+
+
+# ---------------------------------------------------------------------------- Kubric MOVi-E
+def write_kubric(root, n=3, H=6, W=8):
+    """A MOVi-E scene folder as the worker writes it; the camera looks straight down from 10 m
+    (frame i yawed by i * 90 deg about world z) at a floor z = 0: z-depth 10 everywhere."""
+    scene = root / "0"
+    scene.mkdir(parents=True)
+    focal_mm, sensor = 35.0, 32.0
+    f = focal_mm / sensor * W
+    x = (np.arange(W) + 0.5 - W / 2) / f
+    y = (np.arange(H) + 0.5 - H / 2) / f
+    ray = 10.0 * np.sqrt(1 + x[None] ** 2 + y[:, None] ** 2)  # distance to the camera centre
+    quats = []
+    for i in range(n):
+        Image.fromarray(RNG.integers(0, 255, (H, W, 4), dtype=np.uint8), "RGBA").save(scene / f"rgba_{i:05d}.png")
+        d = ray.astype(np.float32)
+        d[0, 0] = 1e10  # background
+        Image.fromarray(d).save(scene / f"depth_{i:05d}.tiff")
+        seg = Image.fromarray(np.full((H, W), i % 3, np.uint8), "P")
+        seg.putpalette([0, 0, 0, 255, 0, 0, 0, 255, 0])
+        seg.save(scene / f"segmentation_{i:05d}.png")
+        a = np.pi / 4 * i  # half angle of a yaw by i * 90 deg
+        quats.append([np.cos(a), 0.0, 0.0, np.sin(a)])  # (w, x, y, z)
+    meta = {"metadata": {"num_frames": n, "resolution": [W, H]},
+            "camera": {"focal_length": focal_mm, "sensor_width": sensor, "field_of_view": 0.8,
+                       "positions": [[0.0, 0.0, 10.0]] * n, "quaternions": quats}}
+    (scene / "metadata.json").write_text(json.dumps(meta, sort_keys=True, indent=4))
+    (scene / "data_ranges.json").write_text(json.dumps({"forward_flow": {"min": 0, "max": 1}}))
+    return "0"
+
+
+def test_kubric(tmp_path):
+    seq = write_kubric(tmp_path)
+    assert kubric.list_sequences(tmp_path) == [seq]
+    clip = kubric.read(tmp_path, seq, start=0, stride=1)
+    assert clip.num_frames == 3 and not clip.meta["static"] and clip.video.shape == (3, 6, 8, 3)
+    assert clip.depth[0, 0, 0] == 0  # background masked
+    np.testing.assert_allclose(clip.depth[:, 1:, 1:], 10.0, rtol=1e-6)  # ray distance -> z
+    np.testing.assert_allclose(clip.intrinsics[0], [[8.75, 0, 4], [0, 8.75, 3], [0, 0, 1]])
+    assert clip.masks[2].max() == 2 and clip.masks.dtype == np.int16
+    c2w = clip.cam_to_world
+    np.testing.assert_allclose(c2w[0] @ [0, 0, 10, 1], [0, 0, 0, 1], atol=1e-12)  # looks down at the floor
+    np.testing.assert_allclose(c2w[0][:3, 0], [1, 0, 0], atol=1e-12)  # image right = world +x (Blender up = +y)
+    np.testing.assert_allclose(c2w[0][:3, 1], [0, -1, 0], atol=1e-12)  # image down = world -y
+    np.testing.assert_allclose(c2w[1][:3, 0], [0, 1, 0], atol=1e-12)  # yawed 90 deg: right = world +y
+    # reprojection: the floor point under pixel (x, y) of frame 1 seen from frame 2
+    K = clip.intrinsics[0]
+    p_world = c2w[1] @ np.r_[10 * np.linalg.inv(K) @ [5.5, 2.5, 1], 1]
+    uvw = K @ (clip.world_to_cam[2] @ p_world)[:3]
+    assert abs(p_world[2]) < 1e-9 and np.allclose(uvw[2], 10)
+    (tmp_path / seq / "metadata.json").write_text(json.dumps({"metadata": {"num_frames": 3}}))
+    with pytest.raises(ValueError, match="lacks Kubric camera metadata"):
+        kubric.read(tmp_path, seq)
+
+
+# ---------------------------------------------------------------------------- Waymo Open v2
+def waymo_table(root, component, rows):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    (root / component).mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.Table.from_pylist(rows), root / component / "seg_0.parquet")
+
+
+def yaw_pose(yaw, t):
+    m = np.eye(4)
+    m[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+    m[:3, 3] = t
+    return m
+
+
+def write_waymo(root, n=2):
+    """Frames of one segment. Lidar 1 (TOP: calibrated inclinations, per-return poses 2 m ahead
+    of the vehicle pose) and lidar 2 (uniform inclinations, the frame's vehicle pose), identity
+    extrinsics; camera FRONT has the vehicle's axes and its pose is 1 m ahead of the vehicle
+    pose, so a return's z-depth is x_lidar + 1 (lidar 1) or x_lidar - 1 (lidar 2)."""
+    key = {"key.segment_context_name": "seg_0"}
+    Hr, Wr = 2, 8
+    ranges = {1: np.zeros((Hr, Wr, 4), np.float32), 2: np.zeros((Hr, Wr, 4), np.float32)}
+    projs = {1: np.zeros((Hr, Wr, 6), np.float32), 2: np.zeros((Hr, Wr, 6), np.float32)}
+    ranges[1][0, 3, 0], ranges[1][1, 4, 0], ranges[1][1, 5, 0], ranges[2][0, 2, 0] = 20.0, 30.0, 40.0, 15.0
+    projs[1][0, 3, :3] = [1, 3.7, 1.2]  # FRONT, pixel (3, 1)
+    projs[1][1, 4, 3:] = [1, 9.2, 4.9]  # FRONT as the second projection, pixel (9, 4)
+    projs[1][1, 5, :3] = [2, 1.0, 1.0]  # FRONT_LEFT only
+    projs[2][0, 2, :3] = [1, 0.5, 5.5]  # FRONT, pixel (0, 5)
+    cams, lidar, lproj, lpose, vpose, lcal = [], [], [], [], [], []
+    for i in range(n):
+        ts = 1_000_000 + 100_000 * i
+        frame_key = {**key, "key.frame_timestamp_micros": ts}
+        pose = yaw_pose(0.3 * i, [10.0 * i, 5.0, 1.0])
+        cam_pose = pose @ yaw_pose(0.0, [1.0, 0.0, 0.0])
+        image = io.BytesIO()
+        Image.fromarray(rgb(6, 12)).save(image, format="JPEG")
+        for cam in (1, 2):
+            cams.append({**frame_key, "key.camera_name": cam, "[CameraImageComponent].image": image.getvalue(),
+                         "[CameraImageComponent].pose.transform": cam_pose.ravel().tolist(),
+                         "[CameraImageComponent].pose_timestamp": ts / 1e6})
+        vpose.append({**frame_key, "[VehiclePoseComponent].world_from_vehicle.transform": pose.ravel().tolist()})
+        for laser in (1, 2):
+            r, p = {**frame_key, "key.laser_name": laser}, {**frame_key, "key.laser_name": laser}
+            for ret in (1, 2):
+                img = ranges[laser] if ret == 1 else np.zeros_like(ranges[laser])
+                r[f"[LiDARComponent].range_image_return{ret}.values"] = img.ravel().tolist()
+                r[f"[LiDARComponent].range_image_return{ret}.shape"] = [Hr, Wr, 4]
+                p[f"[LiDARCameraProjectionComponent].range_image_return{ret}.values"] = projs[laser].ravel().tolist()
+                p[f"[LiDARCameraProjectionComponent].range_image_return{ret}.shape"] = [Hr, Wr, 6]
+            lidar.append(r)
+            lproj.append(p)
+        pose_img = np.zeros((Hr, Wr, 6), np.float64)
+        pose_img[..., 2], pose_img[..., 3:] = 0.3 * i, (pose @ [2.0, 0, 0, 1])[:3]  # roll, pitch, yaw, x, y, z
+        lpose.append({**frame_key, "key.laser_name": 1, "[LiDARPoseComponent].range_image_return1.values":
+                      pose_img.ravel().tolist(), "[LiDARPoseComponent].range_image_return1.shape": [Hr, Wr, 6]})
+    for laser, values in ((1, [-0.1, 0.2]), (2, None)):
+        lcal.append({**key, "key.laser_name": laser, "[LiDARCalibrationComponent].extrinsic.transform":
+                     np.eye(4).ravel().tolist(), "[LiDARCalibrationComponent].beam_inclination.values": values,
+                     "[LiDARCalibrationComponent].beam_inclination.min": -0.1,
+                     "[LiDARCalibrationComponent].beam_inclination.max": 0.2})
+    calib = []
+    for cam in (1, 2):
+        c = {**key, "key.camera_name": cam, "[CameraCalibrationComponent].extrinsic.transform":
+             np.eye(4).ravel().tolist(), "[CameraCalibrationComponent].width": 12,
+             "[CameraCalibrationComponent].height": 6}
+        for k, v in zip(("f_u", "f_v", "c_u", "c_v", "k1", "k2", "p1", "p2", "k3"), (10, 11, 6, 3, 0.1, 0, 0, 0, 0)):
+            c[f"[CameraCalibrationComponent].intrinsic.{k}"] = float(v)
+        calib.append(c)
+    for component, rows in (("camera_image", cams), ("camera_calibration", calib), ("lidar", lidar),
+                            ("lidar_camera_projection", lproj), ("lidar_pose", lpose), ("vehicle_pose", vpose),
+                            ("lidar_calibration", lcal)):
+        waymo_table(root, component, rows)
+
+
+def x_lidar(row, col, rng, inclination):
+    """Forward coordinate of a range image return, from the documented geometry: azimuth of
+    column c = ((W - c - 0.5) / W * 2 - 1) * pi (W = 8), row r has the r-th highest inclination."""
+    return rng * np.cos(((8 - col - 0.5) / 8 * 2 - 1) * np.pi) * np.cos(inclination[row])
+
+
+def test_waymo(tmp_path):
+    write_waymo(tmp_path)
+    assert waymo.list_sequences(tmp_path)[:2] == ["seg_0/FRONT", "seg_0/FRONT_LEFT"]
+    clip = waymo.read(tmp_path, "seg_0/FRONT", start=1)
+    assert clip.num_frames == 1 and clip.video.shape == (1, 6, 12, 3) and not clip.meta["static"]
+    assert clip.meta["frames"] == [1_100_000] and clip.meta["distortion"] == [0.1, 0, 0, 0, 0]
+    d = clip.depth[0]
+    top, uniform = [0.2, -0.1], [0.125, -0.025]  # rows top to bottom: calibrated / uniform in [-0.1, 0.2]
+    np.testing.assert_allclose(d[1, 3], x_lidar(0, 3, 20.0, top) + 1.0, rtol=1e-6)
+    np.testing.assert_allclose(d[4, 9], x_lidar(1, 4, 30.0, top) + 1.0, rtol=1e-6)  # second projection
+    np.testing.assert_allclose(d[5, 0], x_lidar(0, 2, 15.0, uniform) - 1.0, rtol=1e-6)
+    assert np.count_nonzero(d) == 3  # return (1, 5) of lidar 1 projects only into FRONT_LEFT
+    np.testing.assert_allclose(clip.intrinsics[0], [[10, 0, 6], [0, 11, 3], [0, 0, 1]])
+    # poses: OpenCV forward = vehicle +x, image right = vehicle -y, image down = vehicle -z
+    cam_pose = yaw_pose(0.3, [10.0, 5.0, 1.0]) @ yaw_pose(0.0, [1.0, 0.0, 0.0])
+    c2w = clip.cam_to_world[0]
+    np.testing.assert_allclose(c2w @ [0, 0, 2, 1], cam_pose @ [2, 0, 0, 1], atol=1e-9)
+    np.testing.assert_allclose(c2w @ [1, 0, 0, 1], cam_pose @ [0, -1, 0, 1], atol=1e-9)
+    np.testing.assert_allclose(c2w @ [0, 1, 0, 1], cam_pose @ [0, 0, -1, 1], atol=1e-9)
+    left = waymo.read(tmp_path, "seg_0/FRONT_LEFT")
+    assert left.num_frames == 2 and np.count_nonzero(left.depth[0]) == 1 and left.depth[0, 1, 1] > 0
+    (tmp_path / "vehicle_pose" / "seg_0.parquet").unlink()
+    with pytest.raises(ValueError, match="missing Waymo vehicle_pose component"):
+        waymo.read(tmp_path, "seg_0/FRONT")
+    with pytest.raises(ValueError, match="must be '<segment>/<FRONT"):
+        waymo.read(tmp_path, "seg_0/REAR")

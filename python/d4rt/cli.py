@@ -300,13 +300,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 
-    from d4rt.data.datasets import DATASETS
+    from d4rt.data.datasets import DATASETS, NOT_READ
 
     p = sub.add_parser("data", help="dataset tools")
     data_sub = p.add_subparsers(dest="data_command", required=True, metavar="DATA_COMMAND")
     p = data_sub.add_parser("prepare", help="cut a dataset (official layout) into clip folders for training; "
                             "resumable, parallel")
-    p.add_argument("name", choices=sorted(DATASETS), help="dataset (layouts in docs/data.md)")
+    p.add_argument("name", choices=sorted(DATASETS) + sorted(NOT_READ),
+                   help="dataset (layouts in docs/data.md; those without a reader say why)")
     p.add_argument("root", help="the dataset's root folder as downloaded")
     p.add_argument("out", help="output folder of clips (a 'clips' source root)")
     p.add_argument("--frames", type=_positive, default=48, help="frames per clip (default 48)")

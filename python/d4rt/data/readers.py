@@ -305,31 +305,41 @@ def read_tapvid3d(path: str | Path) -> Clip:
 
 
 # ---------------------------------------------------------------------------- PointOdyssey
-def read_pointodyssey(sequence_dir: str | Path, depth_max: float = 1000.0) -> Clip:
+def read_pointodyssey(sequence_dir: str | Path, depth_max: float = 1000.0,
+                      frames: list[int] | None = None) -> Clip:
     """A PointOdyssey sequence folder: ``rgbs/rgb_%05d.jpg``, optional ``depths/depth_%05d.png``
     (uint16, depth = value / 65535 * depth_max), and ``anno.npz`` with ``trajs_2d`` (T,N,2) px,
     ``trajs_3d`` (T,N,3) world, ``visibs`` (T,N), optional ``valids`` (T,N), ``intrinsics``
     (T,3,3) and ``extrinsics`` (T,4,4) world->camera. Tracks not valid at a frame are marked
-    not visible there; ``meta["valid_fraction"]`` reports how many were."""
+    not visible there; ``meta["valid_fraction"]`` reports how many were. ``frames`` (indices
+    into the sequence, default all) selects the frames read."""
     seq = Path(sequence_dir)
-    video = read_video(seq / "rgbs")
+    files = list_images(seq / "rgbs")
+    if not files:
+        raise ValueError(f"no frames in {str(seq / 'rgbs')!r}")
+    T_all = len(files)
+    frames = list(range(T_all)) if frames is None else list(frames)
+    video = _stack_frames((read_image(files[i]) for i in frames), len(frames), seq / "rgbs")
     T, H, W = video.shape[:3]
     anno_path = seq / "anno.npz"
     if not anno_path.is_file():
-        raise ValueError(f"no anno.npz in {str(seq)!r}")
+        raise ValueError(f"no anno.npz in {str(seq)!r}: a PointOdyssey sequence needs its tracks")
     with np.load(anno_path, allow_pickle=False) as anno:
         missing = {"trajs_2d", "trajs_3d", "visibs", "intrinsics", "extrinsics"} - set(anno.files)
         if missing:
             raise ValueError(f"{str(anno_path)!r} lacks keys {sorted(missing)}")
-        t2d = np.asarray(anno["trajs_2d"], dtype=np.float64)
-        t3d = np.asarray(anno["trajs_3d"], dtype=np.float32)
-        vis = np.asarray(anno["visibs"]).astype(bool)
-        valid = np.asarray(anno["valids"]).astype(bool) if "valids" in anno.files else None
-        K = np.asarray(anno["intrinsics"], dtype=np.float64)
-        w2c = _homogeneous(anno["extrinsics"])
+        if len(anno["intrinsics"]) != T_all:
+            raise ValueError(f"{str(anno_path)!r}: annotations cover {len(anno['intrinsics'])} frames, "
+                             f"rgbs/ holds {T_all}")
+        t2d = np.asarray(anno["trajs_2d"][frames], dtype=np.float64)
+        t3d = np.asarray(anno["trajs_3d"][frames], dtype=np.float32)
+        vis = np.asarray(anno["visibs"][frames]).astype(bool)
+        valid = np.asarray(anno["valids"][frames]).astype(bool) if "valids" in anno.files else None
+        K = np.asarray(anno["intrinsics"][frames], dtype=np.float64)
+        w2c = _homogeneous(anno["extrinsics"][frames])
     if t2d.shape[0] != T or K.shape != (T, 3, 3) or w2c.shape != (T, 4, 4):
-        raise ValueError(f"{str(anno_path)!r}: annotations cover {t2d.shape[0]} frames, "
-                         f"rgbs/ holds {T}")
+        raise ValueError(f"{str(anno_path)!r}: trajs_2d {t2d.shape}, intrinsics {K.shape} and extrinsics "
+                         f"{w2c.shape} do not match the {T} frames read")
     meta = {}
     if valid is not None:
         vis = vis & valid
@@ -337,9 +347,9 @@ def read_pointodyssey(sequence_dir: str | Path, depth_max: float = 1000.0) -> Cl
     depth = None
     depth_files = list_images(seq / "depths") if (seq / "depths").is_dir() else []
     if depth_files:
-        if len(depth_files) != T:
-            raise ValueError(f"{str(seq)!r}: {len(depth_files)} depth files for {T} frames")
-        depth = np.stack([read_depth_png(p, 65535.0 / depth_max) for p in depth_files])
+        if len(depth_files) != T_all:
+            raise ValueError(f"{str(seq)!r}: {len(depth_files)} depth files for {T_all} frames")
+        depth = np.stack([read_depth_png(depth_files[i], 65535.0 / depth_max) for i in frames])
     return Clip(video=video, depth=depth, intrinsics=K, world_to_cam=w2c,
                 tracks_3d=t3d.transpose(1, 0, 2),
                 tracks_2d=(t2d / [W, H]).transpose(1, 0, 2).astype(np.float32),
@@ -398,38 +408,47 @@ def pytorch3d_camera(viewpoint: dict, H: int, W: int) -> tuple[np.ndarray, np.nd
     return _k_matrix(f[0], f[1], c[0], c[1]), w2c
 
 
+def dynamic_replica_frames(root: str | Path, sequence: str, split: str = "valid",
+                           camera: str = "left") -> list[dict]:
+    """The annotation entries of one sequence and camera, in frame_number order."""
+    frames = sorted((a for a in _dr_annotations(Path(root), split)
+                     if a["sequence_name"] == sequence and a.get("camera_name", camera) == camera),
+                    key=lambda a: a["frame_number"])
+    if not frames:
+        raise ValueError(f"no frames of sequence {sequence!r} (camera {camera!r}) in {split!r}")
+    return frames
+
+
 def read_dynamic_replica(root: str | Path, sequence: str, split: str = "valid",
-                         camera: str = "left") -> Clip:
+                         camera: str = "left", frames: list[int] | None = None) -> Clip:
     """One sequence (one camera) of a Dynamic Replica split (``frame_annotations_<split>.jgz``).
 
     Per frame (paths relative to ``root/<split>``): ``image.path``; optional ``depth.path``
     (16-bit png holding float16 bits) times ``depth.scale_adjustment``; optional ``viewpoint``
     (PyTorch3D R, T, focal_length, principal_point, intrinsics_format); optional
     ``trajectories.path``, a torch file with ``traj_2d`` (N,2+) px, ``traj_3d_world`` (N,3)
-    and ``verts_inds_vis`` (N,).
+    and ``verts_inds_vis`` (N,). ``frames`` (indices into the sequence's frames, default all)
+    selects the frames read.
     """
     base = Path(root) / split
-    frames = sorted((a for a in _dr_annotations(Path(root), split)
-                     if a["sequence_name"] == sequence and a.get("camera_name", camera) == camera),
-                    key=lambda a: a["frame_number"])
-    if not frames:
-        raise ValueError(f"no frames of sequence {sequence!r} (camera {camera!r}) in {split!r}")
-    video = np.stack([read_image(base / a["image"]["path"]) for a in frames])
+    entries = dynamic_replica_frames(root, sequence, split, camera)
+    entries = entries if frames is None else [entries[i] for i in frames]
+    video = np.stack([read_image(base / a["image"]["path"]) for a in entries])
     T, H, W = video.shape[:3]
     depth = K = w2c = None
-    if all(a.get("depth") for a in frames):
+    if all(a.get("depth") for a in entries):
         depth = np.stack([read_float16_png(base / a["depth"]["path"])
-                          * float(a["depth"].get("scale_adjustment", 1.0)) for a in frames])
+                          * float(a["depth"].get("scale_adjustment", 1.0)) for a in entries])
         depth[~np.isfinite(depth)] = 0.0
-    if all(a.get("viewpoint") for a in frames):
-        cams = [pytorch3d_camera(a["viewpoint"], H, W) for a in frames]
+    if all(a.get("viewpoint") for a in entries):
+        cams = [pytorch3d_camera(a["viewpoint"], H, W) for a in entries]
         K, w2c = np.stack([c[0] for c in cams]), np.stack([c[1] for c in cams])
     tracks = {}
-    if all(a.get("trajectories") for a in frames):
+    if all(a.get("trajectories") for a in entries):
         import torch
 
         packs = [torch.load(base / a["trajectories"]["path"], map_location="cpu",
-                            weights_only=True) for a in frames]
+                            weights_only=True) for a in entries]
         t2d = np.stack([np.asarray(p["traj_2d"], dtype=np.float64)[:, :2] for p in packs], 1)
         tracks = dict(
             tracks_3d=np.stack([np.asarray(p["traj_3d_world"], np.float32) for p in packs], 1),
