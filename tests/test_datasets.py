@@ -437,3 +437,78 @@ def test_waymo(tmp_path):
         waymo.read(tmp_path, "seg_0/FRONT")
     with pytest.raises(ValueError, match="must be '<segment>/<FRONT"):
         waymo.read(tmp_path, "seg_0/REAR")
+
+
+# ---------------------------------------------------------------------------- PointOdyssey, Dynamic Replica
+def write_pointodyssey(root, T=4, N=5, H=6, W=8):
+    seq = root / "train" / "ani"
+    for t in range(T):
+        save_png(seq / "rgbs" / f"rgb_{t:05d}.jpg", rgb(H, W))
+        save_png(seq / "depths" / f"depth_{t:05d}.png", RNG.integers(1, 65535, (H, W)).astype(np.uint16))
+    np.savez(seq / "anno.npz", trajs_2d=RNG.uniform(0, W, (T, N, 2)), trajs_3d=RNG.normal(size=(T, N, 3)),
+             visibs=RNG.random((T, N)) > 0.5, intrinsics=np.broadcast_to(np.eye(3), (T, 3, 3)),
+             extrinsics=np.stack([pose(t) for t in range(T)]))
+    return "train/ani"
+
+
+def test_pointodyssey_reads_only_the_selected_frames(tmp_path):
+    from d4rt.data.readers import read_pointodyssey
+
+    seq = write_pointodyssey(tmp_path)
+    assert pointodyssey.list_sequences(tmp_path) == [seq]
+    clip = pointodyssey.read(tmp_path, seq, start=1, stride=2)
+    full = read_pointodyssey(tmp_path / seq)
+    assert clip.meta["frames"] == [1, 3] and not clip.meta["static"]
+    for name in ("video", "depth", "world_to_cam", "intrinsics"):
+        assert np.array_equal(getattr(clip, name), getattr(full, name)[[1, 3]]), name
+    assert np.array_equal(clip.tracks_3d, full.tracks_3d[:, [1, 3]])
+    assert np.array_equal(clip.visibility, full.visibility[:, [1, 3]])
+    (tmp_path / seq / "anno.npz").unlink()
+    with pytest.raises(ValueError, match="no anno.npz"):
+        pointodyssey.read(tmp_path, seq)
+
+
+def write_dynamic_replica(root, T=3, H=6, W=8, with_depth=True):
+    base, seq = root / "valid", "009850-3_obj"
+    entries = []
+    for t in range(T):
+        for cam in ("left", "right"):
+            img = f"{seq}/images/{seq}_{cam}-{t:04d}.png"
+            save_png(base / img, rgb(H, W))
+            e = {"sequence_name": seq, "frame_number": t, "camera_name": cam, "image": {"path": img, "size": [H, W]},
+                 "viewpoint": {"R": np.eye(3).tolist(), "T": [0, 0, t], "focal_length": [1.0, 1.0],
+                               "principal_point": [0.0, 0.0], "intrinsics_format": "ndc_isotropic"}}
+            if with_depth:
+                e["depth"] = {"path": f"{seq}/depths/{seq}_{cam}-{t:04d}.geometric.png", "scale_adjustment": 1.0}
+                (base / e["depth"]["path"]).parent.mkdir(parents=True, exist_ok=True)
+                write_float16_png(base / e["depth"]["path"], np.full((H, W), 1.0 + t, np.float32))
+            entries.append(e)
+    with gzip.open(base / "frame_annotations_valid.jgz", "wt", encoding="utf8") as f:
+        json.dump(entries, f)
+    return f"valid/{seq}"
+
+
+def test_dynamic_replica_module(tmp_path):
+    seq = write_dynamic_replica(tmp_path)
+    assert dynamic_replica.list_sequences(tmp_path) == [f"{seq}/left", f"{seq}/right"]
+    clip = dynamic_replica.read(tmp_path, f"{seq}/right", start=1)
+    assert clip.meta["frames"] == [1, 2] and clip.meta["camera"] == "right" and not clip.meta["static"]
+    assert np.array_equal(clip.depth[:, 0, 0], [2.0, 3.0])
+    np.testing.assert_allclose(clip.world_to_cam[1][:3, 3], [0, 0, 2])
+    with pytest.raises(ValueError, match="must be '<split>/<sequence>/<left|right>'"):
+        dynamic_replica.read(tmp_path, seq)
+    write_dynamic_replica(tmp_path, with_depth=False)
+    with pytest.raises(ValueError, match="neither depth.path nor trajectories.path"):
+        dynamic_replica.read(tmp_path, f"{seq}/left")
+
+
+def test_datasets_without_a_reader_say_why(tmp_path):
+    with pytest.raises(ValueError, match="ScanNet.. DSLR images are not read: .*fisheye"):
+        prepare("scannetpp_dslr", tmp_path, tmp_path / "out", progress=False)
+
+
+def test_new_readers_name_mismatched_sizes(tmp_path):
+    seq = write_kubric(tmp_path)
+    Image.fromarray(np.ones((3, 3), np.float32)).save(tmp_path / seq / "depth_00001.tiff")
+    with pytest.raises(ValueError, match="frame 1 is 8x6 but its depth map is 3x3"):
+        kubric.read(tmp_path, seq)
