@@ -6,6 +6,11 @@
         'intrinsic' + 3x3 K, then 'depth_min depth_interval [depth_num depth_max]'
     <root>/<scan id>/cams/pair.txt   view selection (not used)
 
+Checked: the folder names (blended_images, rendered_depth_maps, cams) against public MVSNet
+BlendedMVS tooling (Stage-Reims-Multi-View-Stereo/MVSNet mvsnet_conventions.py), and the cam
+file parse (16 numbers after 'extrinsic', 9 after 'intrinsic', extrinsic world -> camera:
+loaders invert it for camera poses) against public MVSNet load_cam functions.
+
 Views of one static scene in file order (not a video): clips are marked static.
 """
 

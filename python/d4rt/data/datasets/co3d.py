@@ -7,8 +7,12 @@
         frame000001.png', 0 = invalid), viewpoint (PyTorch3D camera: row-vector R, T,
         focal_length, principal_point, intrinsics_format 'ndc_isotropic')
 
-The same PyTorch3D/implicitron conventions as Dynamic Replica (d4rt.data.readers); the
-objects are static.
+Checked: the float16-bits depth PNG decoding (uint16 reinterpreted as float16) matches the
+_load_16big_png_depth of facebookresearch/dynamic_stereo datasets/dynamic_stereo_datasets.py,
+which is the implicitron/Co3D loader's, and its NDC -> pixel conversion (ndc_isotropic: scale
+min(H, W) / 2, ndc_norm_image_bounds: W / 2, H / 2; principal point px = half size - p * scale),
+which pytorch3d_camera reproduces. The same PyTorch3D/implicitron conventions as Dynamic
+Replica (d4rt.data.readers); the objects are static.
 """
 
 from __future__ import annotations

@@ -23,8 +23,8 @@ via imageio float TIFF, write_json of metadata), kubric/renderer/blender_utils.p
 PerspectiveCamera.z_to_depth; background 1e10), kubric/core/cameras.py (front -Z, up +Y;
 fx = focal_length / sensor_width * W, square pixels, principal point at the centre;
 z_to_depth = z * sqrt(1 + r^2 / f^2) at pixel centres), kubric/core/objects.py (quaternion
-(W, X, Y, Z); matrix_world = [R | position] maps object to world), kubric/__init__.py
-get_camera_info / get_scene_metadata and challenges/movi/movi_e.py load_scene_directory
+(W, X, Y, Z); matrix_world = [R | position] maps object to world), Kubric's get_camera_info /
+get_scene_metadata and challenges/movi/movi_e.py load_scene_directory
 (the file names and metadata keys). Depth is converted to z-depth; the camera (Blender axes)
 to OpenCV world_to_cam. Objects are tossed: clips are dynamic (depth-only supervision; no
 point tracks are derived). Segmentation ids go to ``masks``.

@@ -5,6 +5,10 @@
     <root>/<sequence>/poses/0000.json   {"extrinsic": 4x4 world -> camera, "f_x", "f_y",
                                          "c_x", "c_y"} (pixels)
 
+Checked: the layout (<seq>/images/*.png, depths/*.exr, poses/*.json with the extrinsic and the
+focal lengths / principal point per frame) agrees with public MVS-Synth loaders found by code
+search; the exact JSON key names were not found in an indexed official file.
+
 The game's traffic moves: clips are not static.
 """
 

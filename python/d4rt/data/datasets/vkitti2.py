@@ -7,6 +7,11 @@
     <root>/Scene01/clone/extrinsic.txt  header, then 'frame cameraID' + the 4x4 world -> camera
                                         matrix row-major (r1,1 r1,2 r1,3 t1 ... 0 0 0 1), metres
 
+Checked: the headers above are the ones public VKITTI2 loaders expect and skip, and a public
+NeRF loader (found by code search) reads the extrinsic rows as world -> camera and inverts
+them for camera poses, as here. (No official loader is indexed; the official readme was not
+available.)
+
 Scenes are Scene01/02/06/18/20 with variations (clone, fog, morning, 15-deg-left, ...).
 Cars move: clips are not static.
 """

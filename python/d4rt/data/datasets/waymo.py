@@ -28,17 +28,18 @@ CV_TO_WAYMO). The images keep their lens distortion (K is the pinhole part; the 
 are in ``meta["distortion"]`` as k1 k2 p1 p2 k3); the projected pixels are the dataset's own,
 so depth and image agree. Scenes have traffic: not static.
 
-Verified in waymo-research/waymo-open-dataset: src/waymo_open_dataset/v2/perception/lidar.py
-(RangeImage, CameraProjectionRangeImage channels and pixel convention, PoseRangeImage
-roll/pitch/yaw 3-2-1 order), v2/perception/context.py (calibration fields, extrinsics camera /
-lidar -> vehicle, BeamInclination), v2/perception/camera_image.py (image, pose,
-pose_timestamp), v2/column_types.py (Transform = 16 float64), v2/perception/base.py (key
-columns), v2/perception/utils/lidar_utils.py (inclinations reversed to row order, uniform
-when no values) and utils/range_image_utils.py (azimuth of column c: ((W - c - 0.5) / W * 2 - 1)
-* pi - atan2(E10, E00); points = E @ (r cos az cos incl, r sin az cos incl, r sin incl);
-build_camera_depth_image: integer pixel of the projection, min pooling). Column names are
-'[Component].field.subfield' as in those dataclasses and in public v2 readers. The Waymo
-camera axes (x forward, y left, z up) are from the dataset documentation (dataset.proto).
+Verified in waymo-research/waymo-open-dataset (src/waymo_open_dataset/): the v2 component
+dataclasses of v2/perception (lidar: RangeImage, CameraProjectionRangeImage channels and pixel
+convention, PoseRangeImage roll/pitch/yaw 3-2-1 order; context: calibration fields, extrinsics
+camera / lidar -> vehicle, BeamInclination; camera_image: image, pose, pose_timestamp),
+v2/column_types.py (Transform = 16 float64), v2/perception/base.py (key columns),
+v2/perception/utils/lidar_utils.py (inclinations reversed to row order, uniform when no
+values), and utils/range_image_utils.py (read in a verbatim fork, ly3106/waymo-open-dataset:
+azimuth of column c = ((W - c - 0.5) / W * 2 - 1) * pi - atan2(E10, E00); points = E @
+(r cos az cos incl, r sin az cos incl, r sin incl); build_camera_depth_image: integer pixel of
+the projection, min pooling). Column names are '[Component].field.subfield' as those
+dataclasses flatten and as public v2 readers use them. The Waymo camera axes (x forward,
+y left, z up) are from the dataset documentation (dataset.proto), not re-read here.
 """
 
 from __future__ import annotations
