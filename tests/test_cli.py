@@ -43,7 +43,9 @@ def test_reconstruct_writes_every_output(tmp_path, checkpoint, video_dir):
     ply = read_ply(out / "points.ply")
     assert len(ply["x"]) > 0 and "confidence" in ply
     assert {p.name for p in (out / "colmap").iterdir()} == {"cameras.txt", "images.txt", "points3D.txt", "images"}
-    assert len(list((out / "colmap" / "images").glob("frame_*.png"))) == 6
+    # one image per camera COLMAP gets (those the pipeline could fit: camera_ok)
+    ok_frames = {f"frame_{t:05d}.png" for t in np.flatnonzero(rec.camera_ok)}
+    assert ok_frames and {p.name for p in (out / "colmap" / "images").glob("frame_*.png")} == ok_frames
     assert len(list((out / "depth").glob("depth_*.png"))) == 6
     assert len(list(iio.imiter(out / "depth.mp4"))) == 6
     assert iio.imread(out / "trajectory.png").ndim == 3

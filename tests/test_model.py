@@ -283,10 +283,9 @@ def test_aspect_token_changes_output():
 
 
 def test_local_and_global_blocks_differ():
-    v, q = video(), queries(20, 4)
-    lg = micro().decode(micro().encode(v), q).points
-    gg = micro(enc_attention="G")
-    assert (gg.decode(gg.encode(v), q).points - lg).abs().max() > 1e-4
+    v = video()
+    lg, gg = micro().encode(v).F, micro(enc_attention="G").encode(v).F  # same weights, other attention
+    assert lg.shape == gg.shape and (gg - lg).abs().max() > 1e-2
 
 
 def test_sincos_variant_runs():

@@ -18,7 +18,7 @@ GRID = (16, 24)  # map grid, half the 32x48 video: the pinholes must be rescaled
 
 @pytest.fixture(scope="module")
 def chunk_api():
-    return pytest.importorskip("rerun.chunk", reason="rerun-sdk not installed (pip install 'd4rt[viewer]')")
+    return pytest.importorskip("rerun.chunk", reason="rerun-sdk not installed (pip install 'd4rt-recon[viewer]')")
 
 
 @pytest.fixture(scope="module")
@@ -256,7 +256,7 @@ def test_missing_rerun_names_the_extra(out_dir, tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "rerun", None)  # import rerun -> ImportError
     assert main(["view", str(out_dir), "--save", str(tmp_path / "v.rrd")]) == 1
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and 'pip install "d4rt[viewer]"' in err
+    assert len(err.splitlines()) == 1 and 'pip install "d4rt-recon[viewer]"' in err
 
 
 def free_port():

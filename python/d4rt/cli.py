@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from d4rt.extras import install_hint
 from d4rt.weights import load_model
 
 
@@ -159,7 +160,7 @@ def cmd_weights(args) -> int:
         hub.hub()
         state = hub.cache_state
     except ImportError:
-        state = lambda release: 'unknown (pip install "d4rt[hub]")'  # noqa: E731
+        state = lambda release: f"unknown ({install_hint('hub')})"  # noqa: E731
     print(f"{'name':12s} {'frames':>6s} {'download':>9s}  {'repository/folder':68s} cached")
     for r in hub.RELEASES.values():
         print(f"{r.name:12s} {r.frames:6d} {f'~{r.download_gb:g} GB':>9s}  {r.repo_id + '/' + r.folder:68s} "
@@ -276,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quantile", type=float, default=0.2, help="ply: drop this least-confident fraction")
     p.set_defaults(func=cmd_export)
 
-    p = sub.add_parser("view", help='3D viewer (rerun) of a reconstruction folder; pip install "d4rt[viewer]"')
+    p = sub.add_parser("view", help='3D viewer (rerun) of a reconstruction folder; pip install "d4rt-recon[viewer]"')
     p.add_argument("output", help="folder written by `d4rt reconstruct`")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--save", metavar="FILE.rrd", help="write a rerun recording instead of showing it")

@@ -251,6 +251,7 @@ def generate(config: SyntheticConfig, seed: int) -> SyntheticClip:
     w2c_scene = scene.world_to_cam
     world_to_cam = (w2c_scene @ torch.linalg.inv(w2c_scene[0])).numpy()
     world_to_cam[0] = np.eye(4)
+    world_to_cam[:, 3] = (0.0, 0.0, 0.0, 1.0)  # exactly rigid (the product leaves ~1e-17)
     tracks = {}
     if config.num_tracks:
         rng = np.random.default_rng([seed, 1])

@@ -393,7 +393,7 @@ class D4RT(nn.Module):
         name_or_path: a folder written by ``save_pretrained``; an OpenD4RT checkpoint file
         (or its folder, converted on the fly); a known name (``d4rt weights list``, e.g.
         "opend4rt-48"); or a Hugging Face Hub repo id "org/name[/folder]" holding either
-        format (needs ``pip install "d4rt[hub]"``). revision: Hub branch, tag or commit.
+        format (needs ``pip install "d4rt-recon[hub]"``). revision: Hub branch, tag or commit.
         dtype: load the weights in this dtype (e.g. torch.bfloat16; run with autocast).
         overrides change config fields (e.g. ``max_frames=64``; learned tables are then
         interpolated). Weights are memory-mapped, not copied (docs/model.md#checkpoints).

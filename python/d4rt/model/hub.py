@@ -2,7 +2,7 @@
 
 ``resolve(name_or_path)`` turns what a user typed into files on disk (a :class:`Source`);
 Hub files go through ``huggingface_hub`` (its cache, ``HF_HUB_OFFLINE``, revisions,
-resumable downloads), imported only when needed (``pip install "d4rt[hub]"``). Every Hub
+resumable downloads), imported only when needed (``pip install "d4rt-recon[hub]"``). Every Hub
 file is checked against the hash the Hub names it by (its cache blob name: sha256 for
 large files, git's blob sha1 for small ones) before use; a corrupt file is removed and
 fetched again, never loaded. The d4rt conversion of a Hub OpenD4RT checkpoint is cached
@@ -18,11 +18,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from d4rt.extras import require
+
 D4RT_FILES = ("config.json", "model.safetensors")
 OPEND4RT_FILES = ("opend4rt.ckpt", "model.yaml")  # the names of OpenD4RT's releases
 CHECKPOINT_SUFFIXES = (".ckpt", ".pth", ".pt", ".bin", ".safetensors")
 _REPO = re.compile(r"^([A-Za-z0-9][\w.-]*/[\w.-]+)((?:/[\w.-]+)*)$")
-_HUB_HINT = 'pip install "d4rt[hub]"'
 
 
 @dataclass(frozen=True)
@@ -110,13 +111,9 @@ def _local(path: Path) -> Source:
 
 def hub():
     """The huggingface_hub module, or a one-line ImportError saying what to install."""
-    try:
-        import huggingface_hub
-        import huggingface_hub.constants
-        import huggingface_hub.errors
-    except ImportError:
-        raise ImportError(f"loading models by name needs huggingface_hub: {_HUB_HINT}") from None
-    return huggingface_hub
+    for module in ("huggingface_hub.constants", "huggingface_hub.errors"):
+        require(module, "hub", "loading models by name")
+    return require("huggingface_hub", "hub", "loading models by name")
 
 
 def _from_hub(repo_id: str, sub: str, revision: str | None, text: str, release: bool = False) -> Source:

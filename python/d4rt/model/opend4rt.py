@@ -17,6 +17,8 @@ from pathlib import Path
 
 import torch
 
+from d4rt.extras import require
+
 from .config import D4RTConfig
 from .d4rt import D4RT
 from .heads import HEAD_LAYOUT
@@ -107,13 +109,7 @@ def read_config(path: str | Path) -> dict:
     text = path.read_text()
     if path.suffix == ".json":
         return json.loads(text)
-    try:
-        import yaml
-    except ImportError:
-        raise ValueError(
-            "reading model.yaml needs pyyaml (pip install 'd4rt[opend4rt]') "
-            "or pass the config as JSON"
-        ) from None
+    yaml = require("yaml", "opend4rt", "reading model.yaml (or pass the config as JSON)")
     return yaml.safe_load(text)
 
 

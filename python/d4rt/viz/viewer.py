@@ -1,4 +1,4 @@
-"""Interactive 3D viewer of a reconstruction with rerun (``pip install "d4rt[viewer]"``).
+"""Interactive 3D viewer of a reconstruction with rerun (``pip install "d4rt-recon[viewer]"``).
 
 Everything is logged on the sequence timeline ``frame`` (0..T-1). The world is the camera of
 the reference frame, OpenCV axes (x right, y down, z forward = rerun's RDF). Entities:
@@ -26,15 +26,11 @@ from urllib.parse import quote
 
 import numpy as np
 
-INSTALL_HINT = 'the 3D viewer needs rerun, install it with: pip install "d4rt[viewer]"'
+from d4rt.extras import require
 
 
 def _rerun():
-    try:
-        import rerun
-    except ImportError:
-        raise ModuleNotFoundError(INSTALL_HINT) from None
-    return rerun
+    return require("rerun", "viewer", "the 3D viewer")
 
 
 def blueprint():

@@ -9,6 +9,7 @@ import numpy as np
 from PIL import Image
 
 from d4rt.data.readers import check_frame_selection
+from d4rt.extras import require as require_extra
 
 
 class NoFrames(ValueError):
@@ -113,11 +114,8 @@ def write_pfm(path: str | Path, image: np.ndarray) -> None:
 
 # ---------------------------------------------------------------------------- EXR
 def read_exr(path: str | Path) -> np.ndarray:
-    """(H, W) float32 of the first channel of an OpenEXR file (needs the OpenEXR package)."""
-    try:
-        import OpenEXR
-    except ImportError:
-        raise ValueError("reading .exr depth needs the OpenEXR package (pip install OpenEXR)") from None
+    """(H, W) float32 of the first channel of an OpenEXR file (the ``data`` extra)."""
+    OpenEXR = require_extra("OpenEXR", "data", "reading .exr depth")
     with OpenEXR.File(str(path)) as f:
         channels = f.channels()
         name = next((c for c in ("Y", "Z", "R", "depth") if c in channels), next(iter(channels)))
@@ -126,7 +124,7 @@ def read_exr(path: str | Path) -> np.ndarray:
 
 def write_exr(path: str | Path, depth: np.ndarray, channel: str = "Y") -> None:
     """Write (H, W) float32 as a one-channel OpenEXR file."""
-    import OpenEXR
+    OpenEXR = require_extra("OpenEXR", "data", "writing .exr depth")
 
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     with OpenEXR.File(header, {channel: np.ascontiguousarray(depth, dtype=np.float32)}) as f:

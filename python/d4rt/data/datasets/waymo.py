@@ -1,5 +1,5 @@
 """Waymo Open Dataset v2 (perception, parquet) camera images with LiDAR z-depth, read with
-pyarrow (``pip install pyarrow``; no tensorflow):
+pyarrow (``pip install "d4rt-recon[data]"``; no tensorflow):
 
     <root>/<component>/<segment>.parquet     root = e.g. waymo_open_dataset_v_2_0_1/training
     camera_image             key.frame_timestamp_micros, key.camera_name, [CameraImageComponent].image
@@ -52,6 +52,7 @@ import numpy as np
 from d4rt.data.clip import Clip
 from d4rt.data.datasets.common import require, select_frames, stack_frames
 from d4rt.data.readers import read_image
+from d4rt.extras import require as require_extra
 
 CAMERAS = {"FRONT": 1, "FRONT_LEFT": 2, "FRONT_RIGHT": 3, "SIDE_LEFT": 4, "SIDE_RIGHT": 5}
 # OpenCV camera axes in Waymo camera axes: x_w = z_cv, y_w = -x_cv, z_w = -y_cv
@@ -62,18 +63,10 @@ LID, LCAL, PROJ, LPOSE = "[LiDARComponent]", "[LiDARCalibrationComponent]", "[Li
     "[LiDARPoseComponent]"
 
 
-def _parquet():
-    try:
-        import pyarrow.parquet as pq
-    except ImportError:
-        raise ValueError("reading Waymo Open v2 needs pyarrow (pip install pyarrow)") from None
-    return pq
-
-
 def read_component(root: Path, component: str, segment: str, columns: list[str],
                    timestamps: list[int] | None = None) -> dict[str, list]:
     """Columns of ``<root>/<component>/<segment>.parquet`` (rows of ``timestamps`` only) as lists."""
-    pq = _parquet()
+    pq = require_extra("pyarrow.parquet", "data", "reading Waymo Open v2")
     path = require(root / component / f"{segment}.parquet", f"Waymo {component} component")
     names = set(pq.read_schema(path).names)
     missing = [c for c in columns if c not in names]
