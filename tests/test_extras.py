@@ -26,7 +26,8 @@ def test_the_extras_are_those_of_pyproject_and_the_readme():
 def test_require_imports_or_names_the_extra(monkeypatch):
     assert require("json", "data", "x").__name__ == "json"
     monkeypatch.setitem(sys.modules, "pyarrow", None)
-    with pytest.raises(MissingExtra, match=r'^reading parquet needs pyarrow: pip install "d4rt\[data\]"$'):
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)
+    with pytest.raises(MissingExtra, match=r'^reading parquet needs pyarrow: pip install "d4rt-recon\[data\]"$'):
         require("pyarrow.parquet", "data", "reading parquet")
     with pytest.raises(ValueError, match="unknown extra 'nope'"):
         require("json", "nope", "x")
@@ -64,7 +65,8 @@ def _parquet(tmp_path):
     ("pyarrow", "data", _parquet),
 ])
 def test_each_feature_without_its_extra_names_it(module, extra, call, tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, module, None)  # import module -> ImportError
+    for name in [m for m in sys.modules if m.startswith(f"{module}.")] + [module]:
+        monkeypatch.setitem(sys.modules, name, None)  # import module (or a submodule) -> ImportError
     with pytest.raises(MissingExtra) as error:
         call(tmp_path)
     message = str(error.value)

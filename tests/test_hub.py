@@ -162,7 +162,7 @@ def test_errors_name_what_to_do(cache, monkeypatch, tmp_path):
     with pytest.raises(ValueError, match="local path"):
         D4RT.from_pretrained(tmp_path, device="cpu", revision="main")
     monkeypatch.setitem(sys.modules, "huggingface_hub", None)
-    with pytest.raises(ImportError, match=r'pip install "d4rt\[hub\]"') as err:
+    with pytest.raises(ImportError, match=r'pip install "d4rt-recon\[hub\]"') as err:
         D4RT.from_pretrained("opend4rt-48", device="cpu")
     assert "\n" not in str(err.value)
     assert cli.main(["weights", "list"]) == 0
