@@ -47,11 +47,17 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("wheel", type=Path)
     parser.add_argument("--geometry-only", action="store_true")
-    parser.add_argument("--venv", type=Path, help="venv folder (default: a temporary one)")
+    parser.add_argument("--venv", type=Path, help="venv folder (default: a temporary one, removed after)")
     args = parser.parse_args()
     if not args.wheel.is_file():
         parser.error(f"wheel {str(args.wheel)!r} does not exist")
-    root = args.venv or Path(tempfile.mkdtemp(prefix="d4rt-wheel-"))
+    with tempfile.TemporaryDirectory(prefix="d4rt-smoke-") as scratch:
+        return smoke(args.wheel.resolve(), args.venv or Path(scratch) / "venv", Path(scratch) / "work",
+                     args.geometry_only)
+
+
+def smoke(wheel: Path, root: Path, work: Path, geometry_only: bool) -> int:
+    """Install ``wheel`` into a new venv at ``root`` and run the checks from ``work``."""
     venv.create(root, with_pip=True, clear=True)
     bindir = root / ("Scripts" if os.name == "nt" else "bin")
     python = str(bindir / "python")
@@ -59,27 +65,27 @@ def main() -> int:
     env.pop("CARGO_HOME", None)
     env.pop("PYTHONPATH", None)
     assert shutil.which("cargo", path=env["PATH"]) is None, "cargo is still on PATH"
+    work.mkdir(parents=True)  # away from any source checkout
 
-    def run(*cmd: str, cwd: Path | None = None) -> None:
+    def run(*cmd: str) -> None:
         print("+", " ".join(cmd), flush=True)
-        subprocess.run(cmd, env=env, cwd=cwd, check=True)
+        subprocess.run(cmd, env=env, cwd=work, check=True)
 
     pip = [python, "-m", "pip", "install", "-q", "--disable-pip-version-check"]
-    if args.geometry_only:
+    if geometry_only:
         run(*pip, "numpy")
-        run(*pip, "--no-deps", str(args.wheel.resolve()))
+        run(*pip, "--no-deps", str(wheel))
     else:
-        run(*pip, str(args.wheel.resolve()))
-    work = Path(tempfile.mkdtemp(prefix="d4rt-smoke-"))  # away from any source checkout
-    run(python, "-c", GEOMETRY_CHECK, cwd=work)
-    if not args.geometry_only:
+        run(*pip, str(wheel))
+    run(python, "-c", GEOMETRY_CHECK)
+    if not geometry_only:
         d4rt = shutil.which("d4rt", path=str(bindir))  # the console script (d4rt.exe on Windows)
         assert d4rt, f"the wheel installed no d4rt command into {bindir}"
-        run(d4rt, "demo", "-o", str(work / "demo"), "--quiet", cwd=work)
+        run(d4rt, "demo", "-o", str(work / "demo"), "--quiet")
         if not (work / "demo" / "reconstruction.npz").is_file():
             print("d4rt demo wrote no reconstruction.npz", file=sys.stderr)
             return 1
-    print("wheel smoke test passed:", args.wheel.name)
+    print("wheel smoke test passed:", wheel.name)
     return 0
 
 
