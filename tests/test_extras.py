@@ -33,7 +33,7 @@ def test_require_imports_or_names_the_extra(monkeypatch):
         require("json", "nope", "x")
 
 
-def _hub():
+def _hub(tmp_path):
     from d4rt.model.hub import hub
 
     hub()
@@ -59,7 +59,7 @@ def _parquet(tmp_path):
 
 
 @pytest.mark.parametrize("module, extra, call", [
-    ("huggingface_hub", "hub", lambda tmp: _hub()),
+    ("huggingface_hub", "hub", _hub),
     ("yaml", "opend4rt", _yaml),
     ("OpenEXR", "data", _exr),
     ("pyarrow", "data", _parquet),

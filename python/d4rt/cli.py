@@ -277,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quantile", type=float, default=0.2, help="ply: drop this least-confident fraction")
     p.set_defaults(func=cmd_export)
 
-    p = sub.add_parser("view", help='3D viewer (rerun) of a reconstruction folder; pip install "d4rt-recon[viewer]"')
+    p = sub.add_parser("view", help=f"3D viewer (rerun) of a reconstruction folder; {install_hint('viewer')}")
     p.add_argument("output", help="folder written by `d4rt reconstruct`")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--save", metavar="FILE.rrd", help="write a rerun recording instead of showing it")

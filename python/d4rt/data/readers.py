@@ -420,19 +420,22 @@ def dynamic_replica_frames(root: str | Path, sequence: str, split: str = "valid"
 
 
 def read_dynamic_replica(root: str | Path, sequence: str, split: str = "valid",
-                         camera: str = "left", frames: list[int] | None = None) -> Clip:
+                         camera: str = "left") -> Clip:
     """One sequence (one camera) of a Dynamic Replica split (``frame_annotations_<split>.jgz``).
 
     Per frame (paths relative to ``root/<split>``): ``image.path``; optional ``depth.path``
     (16-bit png holding float16 bits) times ``depth.scale_adjustment``; optional ``viewpoint``
     (PyTorch3D R, T, focal_length, principal_point, intrinsics_format); optional
     ``trajectories.path``, a torch file with ``traj_2d`` (N,2+) px, ``traj_3d_world`` (N,3)
-    and ``verts_inds_vis`` (N,). ``frames`` (indices into the sequence's frames, default all)
-    selects the frames read.
+    and ``verts_inds_vis`` (N,).
     """
-    base = Path(root) / split
     entries = dynamic_replica_frames(root, sequence, split, camera)
-    entries = entries if frames is None else [entries[i] for i in frames]
+    return dynamic_replica_clip(root, split, entries, sequence, camera)
+
+
+def dynamic_replica_clip(root: str | Path, split: str, entries: list[dict], name: str, camera: str) -> Clip:
+    """The Clip of annotation ``entries`` (one sequence and camera, in frame order) of ``split``."""
+    base = Path(root) / split
     video = np.stack([read_image(base / a["image"]["path"]) for a in entries])
     T, H, W = video.shape[:3]
     depth = K = w2c = None
@@ -455,7 +458,7 @@ def read_dynamic_replica(root: str | Path, sequence: str, split: str = "valid",
             tracks_2d=(t2d / [W, H]).astype(np.float32),
             visibility=np.stack([np.asarray(p["verts_inds_vis"]).astype(bool) for p in packs], 1),
         )
-    return Clip(video=video, depth=depth, intrinsics=K, world_to_cam=w2c, name=sequence,
+    return Clip(video=video, depth=depth, intrinsics=K, world_to_cam=w2c, name=name,
                 source="dynamic_replica", meta={"split": split, "camera": camera}, **tracks)
 
 

@@ -1,5 +1,5 @@
 """Dynamic Replica (facebookresearch/dynamic_stereo), as downloaded, read with
-`d4rt.data.readers.read_dynamic_replica`:
+`d4rt.data.readers.dynamic_replica_clip`:
 
     <root>/<split>/frame_annotations_<split>.jgz   gzipped JSON list of frame entries
         (sequence_name, frame_number, camera_name 'left'/'right', image.path, depth.path,
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from d4rt.data.clip import Clip
 from d4rt.data.datasets.common import select_frames
-from d4rt.data.readers import dynamic_replica_frames, list_dynamic_replica, read_dynamic_replica
+from d4rt.data.readers import dynamic_replica_clip, dynamic_replica_frames, list_dynamic_replica
 
 CAMERAS = ("left", "right")
 
@@ -43,7 +43,7 @@ def read(root: str | Path, sequence: str, start: int = 0, stop: int | None = Non
     split, name, camera = parts
     entries = dynamic_replica_frames(root, name, split, camera)
     frames = select_frames(len(entries), start, stop, stride)
-    clip = read_dynamic_replica(root, name, split, camera, frames=frames)
+    clip = dynamic_replica_clip(root, split, [entries[i] for i in frames], name, camera)
     if clip.depth is None and clip.tracks_3d is None:
         raise ValueError(f"Dynamic Replica {sequence!r}: the selected frames have neither depth.path "
                          "nor trajectories.path in every annotation entry")
