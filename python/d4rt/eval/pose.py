@@ -74,8 +74,18 @@ def _inverse_se3(p: np.ndarray) -> np.ndarray:
     r_t = np.swapaxes(p[..., :3, :3], -1, -2)
     out = np.zeros_like(p)
     out[..., :3, :3] = r_t
-    out[..., :3, 3] = -(r_t @ p[..., :3, 3:])[..., 0]
+    out[..., :3, 3] = -_matmul(r_t, p[..., :3, 3:])[..., 0]
     out[..., 3, 3] = 1.0
+    return out
+
+
+def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b over the last two axes, summed in index order without fused multiply-adds, so
+    P⁻¹ P' of two poses with the same centre has an exactly zero translation, as in the
+    references (numpy's own matmul may use FMA kernels and leave ~1e-16 there)."""
+    out = a[..., :, :1] * b[..., :1, :]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k : k + 1] * b[..., k : k + 1, :]
     return out
 
 
@@ -208,9 +218,9 @@ def _relative_poses(poses: np.ndarray, protocol: str) -> np.ndarray:
     = E_i E_j⁻¹, the true pose of camera j in camera i.
     """
     if protocol == "vggt":
-        poses = poses @ _inverse_se3(poses[:1])
+        poses = _matmul(poses, _inverse_se3(poses[:1]))
     i, j = np.triu_indices(len(poses), k=1)
-    return _inverse_se3(poses[i]) @ poses[j]
+    return _matmul(_inverse_se3(poses[i]), poses[j])
 
 
 def relative_pose_errors(
