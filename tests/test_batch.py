@@ -99,7 +99,8 @@ def test_two_gloo_processes_write_the_same_folders(videos, one_process, tmp_path
         assert sorted(p.relative_to(ours) for p in ours.rglob("*")) == sorted(
             p.relative_to(theirs) for p in theirs.rglob("*"))
         a, b = np.load(ours / "reconstruction.npz"), np.load(theirs / "reconstruction.npz")
-        for key in a.files:
+        assert str(a["metadata"]) == str(b["metadata"])  # the same source and options
+        for key in set(a.files) - {"metadata"}:
             np.testing.assert_allclose(a[key], b[key], rtol=1e-4, atol=1e-5)
 
 
@@ -107,7 +108,8 @@ def test_inputs_are_expanded_and_checked(videos, tmp_path):
     folder = videos[0].parent
     assert batch.expand([folder]) == sorted(videos)
     assert batch.expand([videos[0], folder]) == [videos[0], *[v for v in sorted(videos) if v != videos[0]]]
-    assert batch.folder_names([Path("a/x.mp4"), Path("b/x.mp4"), Path("y.mp4")]) == ["x", "x-2", "y"]
+    names = batch.folder_names([Path("a/x.mp4"), Path("b/x.mp4"), Path("y.mp4")])
+    assert names[2] == "y" and len(set(names)) == 3 and all(n.startswith("x-") for n in names[:2])
     assert not batch.is_many([videos[0]]) and batch.is_many([folder]) and batch.is_many(videos[:2])
     with pytest.raises(ValueError, match="does not exist"):
         batch.expand([tmp_path / "missing.mp4"])

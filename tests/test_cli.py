@@ -14,18 +14,6 @@ from shared_paths import SHARED
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    from d4rt.model import D4RT, D4RTConfig
-
-    torch.manual_seed(0)
-    cfg = D4RTConfig.preset("tiny", image_size=32, max_frames=8, enc_dim=64, enc_heads=2, enc_mlp_dim=128,
-                            dec_dim=64, dec_heads=2, dec_mlp_dim=128)
-    path = tmp_path_factory.mktemp("ckpt") / "model"
-    D4RT(cfg).save_pretrained(path)
-    return path
-
-
-@pytest.fixture(scope="module")
 def video_dir(tmp_path_factory):
     clip = generate(SyntheticConfig(num_frames=6, height=24, width=32, num_tracks=0), seed=1)
     folder = tmp_path_factory.mktemp("frames")

@@ -248,7 +248,7 @@ def test_weights_cli_list_and_download(cache, capsys, conversions):
 def test_bf16_reads_tensor_by_tensor_and_matches_a_plain_cast(tmp_path):
     from safetensors.torch import load_file, save_file
 
-    from d4rt.model.pretrained import read_safetensors_as
+    from d4rt.model.weights_file import read_safetensors_as
 
     state = {"a": torch.randn(3, 4), "b": torch.arange(5), "c": torch.randn(2, dtype=torch.float64),
              "empty": torch.zeros(0)}

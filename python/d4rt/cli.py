@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -40,12 +41,19 @@ def add_device_option(p: argparse.ArgumentParser) -> None:
 
 
 def _points(text: str) -> np.ndarray:
-    """'t,x,y;t,x,y' or a path to a .npy (N,3) / .csv / .txt file of t,x,y rows."""
+    """'t,x,y;t,x,y' or a path to a .npy (N,3) / .csv / .txt file of t,x,y rows (separated
+    by commas or whitespace)."""
     path = Path(text)
     if path.suffix in {".npy", ".csv", ".txt"}:
         if not path.is_file():
             raise argparse.ArgumentTypeError(f"points file {path} does not exist")
-        return np.load(path) if path.suffix == ".npy" else np.loadtxt(path, delimiter=",", ndmin=2)
+        try:
+            if path.suffix == ".npy":
+                return np.load(path, allow_pickle=False)
+            return np.loadtxt(path.read_text().replace(",", " ").splitlines(), ndmin=2)
+        except (ValueError, OSError) as err:
+            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise argparse.ArgumentTypeError(f"points file {path}: expected rows of t,x,y numbers ({reason})") from None
     try:
         return np.array([[float(v) for v in p.split(",")] for p in text.split(";") if p.strip()])
     except ValueError:
@@ -121,11 +129,26 @@ def grid_points(num_frames: int, height: int, width: int, n: int = 16, t: int = 
     return np.stack([np.full(n * n, t), xx.ravel(), yy.ravel()], -1)
 
 
-def reconstruct_to(args, video_path, output, model=None) -> dict:
-    """Reconstruct one video and write every output (and a grid of tracks) into ``output``."""
+#: the options of `d4rt reconstruct` that change its result (recorded with it; --device,
+#: --batch-size and --quiet do not)
+RESULT_OPTIONS = ("model", "resolution", "outputs", "reference", "chunk_length", "overlap", "stride",
+                  "max_frames", "fp32", "robust_cameras", "separate_focals", "track_grid", "depth_float16")
+
+
+def result_options(args) -> dict:
+    """The options of ``args`` that change a reconstruction, as JSON values."""
+    return {name: list(v) if isinstance(v := getattr(args, name), tuple) else v for name in RESULT_OPTIONS}
+
+
+def reconstruct_to(args, video_path, output, model=None, record=None) -> dict:
+    """Reconstruct one video and write every output (and a grid of tracks) into ``output``,
+    with ``record`` (what it was made from; default: ``video_path`` and ``args``) in its
+    reconstruction.npz."""
+    from d4rt.io import provenance
     from d4rt.io.outputs import write_outputs
 
     video, rec = _reconstruct(args, video_path=video_path, model=model)
+    rec.metadata = record or provenance.record(video_path, result_options(args))
     tracks = rec.track(grid_points(*video.shape[:3], n=args.track_grid))
     return write_outputs(output, rec, video, tracks,
                          depth_dtype="float16" if args.depth_float16 else "float32")
@@ -133,14 +156,16 @@ def reconstruct_to(args, video_path, output, model=None) -> dict:
 
 def cmd_reconstruct(args) -> int:
     from d4rt import batch
+    from d4rt.io import folders
 
     if not batch.is_many(args.video):
-        written = reconstruct_to(args, args.video[0], args.output)
+        with folders.claim(args.output):
+            written = reconstruct_to(args, args.video[0], args.output)
         print(f"wrote {len(written)} outputs to {args.output}")
         return 0
     outcomes = batch.run(args.video, args.output, lambda device: load_model(args.model, device),
-                         lambda video, folder, model: reconstruct_to(args, video, folder, model),
-                         progress=not args.quiet)
+                         lambda video, folder, model, record: reconstruct_to(args, video, folder, model, record),
+                         options=result_options(args), progress=not args.quiet)
     if batch.world()[0] == 0:
         print((Path(args.output) / "summary.txt").read_text(), end="")
     return int(any(o.status == "failed" for o in outcomes))
@@ -169,13 +194,19 @@ def cmd_weights(args) -> int:
 
 
 def cmd_track(args) -> int:
-    from d4rt.io.export import save_tracks
-    from d4rt.viz import draw_tracks, write_mp4
+    from d4rt.io import folders
 
     if args.points is None and not args.all:
         raise ValueError("give --points 't,x,y;...' (or a points file) or --all")
+    with folders.claim(args.output) as out:
+        return _track_to(args, out)
+
+
+def _track_to(args, out: Path) -> int:
+    from d4rt.io.export import save_tracks
+    from d4rt.viz import draw_tracks, write_mp4
+
     video, rec = _reconstruct(args, points=args.points, maps=False)  # tracks need no maps
-    out = Path(args.output)
     if args.all:
         dense = rec.track_all(args.grid, progress=not args.quiet)
         tracks = dense.tracks
@@ -217,9 +248,11 @@ def cmd_view(args) -> int:
 
 def cmd_demo(args) -> int:
     from d4rt.demo import run_demo
+    from d4rt.io import folders
 
-    run_demo(args.output, model=load_model(args.model, args.device), clip_index=args.clip,
-             progress=not args.quiet)
+    with folders.claim(args.output):
+        run_demo(args.output, model=load_model(args.model, args.device), clip_index=args.clip,
+                 progress=not args.quiet)
     return 0
 
 
@@ -340,11 +373,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings as one ``d4rt: warning:`` line on stderr, without the source location."""
+    print(f"d4rt: warning: {message}", file=file or sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return int(args.func(args) or 0)
     except (ValueError, TypeError, OSError, ImportError) as error:  # bad input or setup; else a bug: traceback
         print(f"d4rt: error: {error}", file=sys.stderr)
         return 1

@@ -151,6 +151,7 @@ class Reconstruction:
     video_size: tuple[int, int]
     grid: tuple[int, int] | None = None  # (h, w) of the maps (also when none was decoded)
     tracker: object = field(repr=False, default=None)  # a d4rt.pipeline.tracking.Tracker
+    metadata: dict = field(default_factory=dict)  # what it was made from (d4rt.io.provenance), JSON values
 
     def __post_init__(self):
         if self.grid is None and self.colors is not None:

@@ -20,6 +20,7 @@ import gzip
 import io
 import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ from PIL import Image
 from d4rt.data.clip import Clip
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".gif")
 SINTEL_TAG = 202021.25
 
 
@@ -58,6 +60,32 @@ def read_image(path: str | Path) -> np.ndarray:
         raise ValueError(f"cannot read image {str(path)!r}: {err}") from None
 
 
+def folder_kind(folder: str | Path) -> str:
+    """"frames" for a folder of images, "videos" for a folder of video files.
+
+    A folder is a frame folder only when it holds no video files: one holding both, or
+    neither, is a ValueError naming what was found.
+    """
+    folder = Path(folder)
+    files = [p for p in folder.iterdir() if p.is_file()] if folder.is_dir() else []
+    videos = sorted(p.name for p in files if p.suffix.lower() in VIDEO_SUFFIXES)
+    images = sorted((p.name for p in files if p.suffix.lower() in IMAGE_SUFFIXES), key=natural_key)
+    if videos and images:
+        raise ValueError(f"folder {str(folder)!r} holds both videos ({_some(videos)}) and images "
+                         f"({_some(images)}): give the videos one by one, or move the frames into a "
+                         "folder of their own")
+    if not (videos or images):
+        raise ValueError(f"folder {str(folder)!r} holds no videos ({', '.join(VIDEO_SUFFIXES)}) "
+                         f"and no frames ({', '.join(IMAGE_SUFFIXES)})")
+    return "videos" if videos else "frames"
+
+
+def _some(names: list[str], shown: int = 3) -> str:
+    """'a, b, c and 4 more' of a list of file names."""
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
+
+
 def check_frame_selection(stride: int, max_frames: int | None) -> None:
     """Validate the ``stride`` / ``max_frames`` arguments of the video readers."""
     if not isinstance(stride, int) or stride < 1:
@@ -78,9 +106,10 @@ def read_video(path: str | Path, stride: int = 1, max_frames: int | None = None)
     check_frame_selection(stride, max_frames)
     path = Path(path)
     if path.is_dir():
+        if folder_kind(path) == "videos":
+            raise ValueError(f"folder {str(path)!r} holds videos, not frames: give one video file, "
+                             "or the folder to `d4rt reconstruct` (one output folder per video)")
         files = list_images(path)
-        if not files:
-            raise ValueError(f"folder {str(path)!r} holds no images ({', '.join(IMAGE_SUFFIXES)})")
         chosen = _select(len(files), stride, max_frames)
         return _stack_frames((read_image(files[i]) for i in chosen), len(chosen), path)
     if path.is_file():
@@ -135,6 +164,7 @@ def _read_video_file(path: Path, stride: int, max_frames: int | None) -> np.ndar
         reader = iio.get_reader(path)
         try:
             total = reader.count_frames() if hasattr(reader, "count_frames") else None
+            _check_complete(path, total, reader.get_meta_data())
             capacity = len(_select(total, stride, max_frames)) if total else None
             return _stack_frames(frames(reader), capacity, path)
         finally:
@@ -144,6 +174,23 @@ def _read_video_file(path: Path, stride: int, max_frames: int | None) -> np.ndar
     except Exception as err:  # imageio raises many types (and ffmpeg's whole log) for broken files
         reason = next((line.strip() for line in str(err).splitlines() if line.strip()), type(err).__name__)
         raise ValueError(f"cannot read video {str(path)!r}: not a readable video file ({reason})") from None
+
+
+class TruncatedVideoWarning(UserWarning):
+    """A video file decodes to fewer frames than its container announces."""
+
+
+def _check_complete(path: Path, decoded: int | None, meta: dict) -> None:
+    """Warn when ``decoded`` frames fall short of duration × fps, the container's own count
+    (a truncated download or copy: the frames that decode are used)."""
+    duration, fps = meta.get("duration"), meta.get("fps")
+    if decoded is None or not duration or not fps or not np.isfinite(duration * fps):
+        return
+    announced = round(duration * fps)
+    if decoded < announced - max(2, 0.02 * announced):
+        warnings.warn(f"video {str(path)!r}: read {decoded} of the {announced} frames its container "
+                      f"announces ({duration:g} s at {fps:g} fps); the file looks truncated, only the "
+                      "frames that decode are used", TruncatedVideoWarning, stacklevel=2)
 
 
 def _k_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:

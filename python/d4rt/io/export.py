@@ -6,8 +6,10 @@ interrupted run never leaves a file that looks finished.
 
 from __future__ import annotations
 
+import json
 import os
 import warnings
+import zipfile
 from contextlib import contextmanager
 from dataclasses import fields
 from pathlib import Path
@@ -48,8 +50,19 @@ def save_reconstruction(rec, path: str | Path, *, depth_dtype: str = "float32") 
         arrays["depth"] = arrays["depth"].astype(depth_dtype, copy=False)
     path = Path(path)
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, **arrays, reference=rec.reference, video_size=np.array(rec.video_size))
+        np.savez(f, **arrays, reference=rec.reference, video_size=np.array(rec.video_size),
+                 metadata=np.array(json.dumps(rec.metadata)))
     return path
+
+
+def read_metadata(path: str | Path) -> dict | None:
+    """The ``metadata`` record of a reconstruction ``.npz`` (None when it has none; a
+    ValueError when the file is not a readable npz)."""
+    try:
+        with np.load(path) as z:
+            return json.loads(str(z["metadata"])) if "metadata" in z else None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise ValueError(f"cannot read {path}: {err}") from None
 
 
 def load_reconstruction(path: str | Path):
@@ -64,8 +77,9 @@ def load_reconstruction(path: str | Path):
         arrays = {k: z[k] if k in z else None for k in RECONSTRUCTION_ARRAYS}
         if arrays["depth"] is not None:
             arrays["depth"] = arrays["depth"].astype(np.float32, copy=False)
+        metadata = json.loads(str(z["metadata"])) if "metadata" in z else {}
         return Reconstruction(**arrays, reference=int(z["reference"]),
-                              video_size=tuple(int(v) for v in z["video_size"]))
+                              video_size=tuple(int(v) for v in z["video_size"]), metadata=metadata)
 
 
 def confident_points(rec, min_confidence: float | None = None, quantile: float = 0.2,

@@ -18,6 +18,10 @@ from d4rt.io.export import (
 from d4rt.viz import color_range, colorize, draw_tracks, plot_trajectory, write_mp4, write_png
 
 MARKER = "reconstruction.npz"
+#: every file write_outputs may write (globs for the per-frame ones), the marker last
+OUTPUT_FILES = ("points.ply", "colmap/cameras.txt", "colmap/images.txt", "colmap/points3D.txt",
+                "colmap/images/frame_*.png", "depth/depth_*.png", "depth.mp4", "trajectory.png",
+                "tracks.npz", "tracks.csv", "tracks.mp4")
 
 
 def write_outputs(out: str | Path, rec, video: np.ndarray, tracks=None, fps: float = 10.0,
@@ -26,12 +30,13 @@ def write_outputs(out: str | Path, rec, video: np.ndarray, tracks=None, fps: flo
     trajectory.png and, given tracks, tracks.npz/.csv and tracks.mp4; an export whose maps
     ``rec`` lacks is skipped. Returns the written paths by name.
 
-    reconstruction.npz is written last: its presence marks a complete output folder (an
-    old one is removed first, so a re-run that fails never looks complete).
+    reconstruction.npz is written last: its presence marks a complete output folder. A
+    previous run's outputs are removed first (the marker before anything else), so a re-run
+    that fails never looks complete and no file of an older run is left beside the new ones.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / MARKER).unlink(missing_ok=True)
+    clear_outputs(out)
     written = {}
     if rec.points is not None and rec.confidence is not None:
         points, colors, conf = confident_points(rec)
@@ -56,6 +61,18 @@ def write_outputs(out: str | Path, rec, video: np.ndarray, tracks=None, fps: flo
                                           draw_tracks(video, tracks.uv_px, tracks.visibility), fps=fps)
     written["npz"] = save_reconstruction(rec, out / MARKER, depth_dtype=depth_dtype)
     return written
+
+
+def clear_outputs(out: Path) -> None:
+    """Remove the marker, then every file of :data:`OUTPUT_FILES` and temporary files left by
+    an interrupted writer (``*.partial*``) in ``out`` and its output subfolders."""
+    (out / MARKER).unlink(missing_ok=True)
+    for pattern in OUTPUT_FILES:
+        for path in out.glob(pattern):
+            path.unlink()
+    for folder in (out, out / "colmap", out / "colmap" / "images", out / "depth"):
+        for path in folder.glob("*.partial*"):
+            path.unlink()
 
 
 def read_outputs(out: str | Path):

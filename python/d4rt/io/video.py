@@ -20,8 +20,9 @@ def as_video(video, *, stride: int = 1, max_frames: int | None = None) -> np.nda
     if isinstance(video, (str, Path)):
         array = read_video(video, stride=stride, max_frames=max_frames)
     else:
-        if hasattr(video, "detach"):  # torch tensor
-            video = video.detach().cpu().numpy()
+        if hasattr(video, "detach"):  # torch tensor; numpy has no bfloat16 (float16 is widened below anyway)
+            video = video.detach().cpu()
+            video = (video.float() if str(video.dtype) in ("torch.bfloat16", "torch.float16") else video).numpy()
         if not isinstance(video, np.ndarray):
             raise TypeError(f"video must be a path, numpy array or torch tensor, got {type(video).__name__}")
         array = video[::stride][:max_frames]

@@ -141,7 +141,10 @@ class D4RTConfig:
 
     @classmethod
     def load(cls, path: str | Path) -> D4RTConfig:
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"cannot read model config {path}: {err}") from None
 
     def replace(self, **changes) -> D4RTConfig:
         return dataclasses.replace(self, **changes)

@@ -23,7 +23,10 @@ from d4rt.extras import require
 D4RT_FILES = ("config.json", "model.safetensors")
 OPEND4RT_FILES = ("opend4rt.ckpt", "model.yaml")  # the names of OpenD4RT's releases
 CHECKPOINT_SUFFIXES = (".ckpt", ".pth", ".pt", ".bin", ".safetensors")
-_REPO = re.compile(r"^([A-Za-z0-9][\w.-]*/[\w.-]+)((?:/[\w.-]+)*)$")
+#: org/name[/folder...]: Hub names (letters, digits, - _ .; no "--" or ".." and not ending in
+#: - or .) and folders that never climb ("." and ".." refused)
+_NAME = r"[A-Za-z0-9](?:[\w.-]*[A-Za-z0-9_])?"
+_REPO = re.compile(rf"^(?!.*(?:--|\.\.))({_NAME}/{_NAME})((?:/[\w-][\w.-]*)*)$")
 
 
 @dataclass(frozen=True)

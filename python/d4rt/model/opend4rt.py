@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import re
 import zipfile
 from pathlib import Path
@@ -22,6 +23,7 @@ from d4rt.extras import require
 from .config import D4RTConfig
 from .d4rt import D4RT
 from .heads import HEAD_LAYOUT
+from .weights_file import read_safetensors
 
 _CONTAINER_KEYS = ("model", "state_dict", "module", "network", "net")
 _THEIR_HEADS = {
@@ -76,18 +78,19 @@ def read_state_dict(path: str | Path, trust_pickle: bool = False) -> dict[str, t
     if not path.is_file():
         raise ValueError(f"checkpoint_path {path} is not a file")
     if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        obj = load_file(str(path))
+        obj = read_safetensors(path)
     else:
         try:  # zip-format checkpoints are memory-mapped: only the tensors used are read
             obj = torch.load(path, map_location="cpu", weights_only=not trust_pickle,
                              mmap=zipfile.is_zipfile(path))
-        except Exception as err:  # noqa: BLE001 - re-raised with advice
-            raise ValueError(
-                f"could not read {path} with weights_only=True ({err}); if you "
-                "trust the file, pass trust_pickle=True"
-            ) from None
+        except pickle.UnpicklingError as err:  # weights_only refused an object: re-raised with advice
+            reason = str(err).strip().splitlines()[0]
+            raise ValueError(f"could not read {path} with weights_only=True ({reason}); if you "
+                             "trust the file, pass trust_pickle=True") from None
+        except Exception as err:  # noqa: BLE001 - torch raises EOFError, RuntimeError... for damaged files
+            reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise ValueError(f"cannot read checkpoint {path}: empty, truncated or not a torch "
+                             f"checkpoint ({reason})") from None
     if isinstance(obj, dict):
         for key in _CONTAINER_KEYS:
             if isinstance(obj.get(key), dict):
@@ -108,9 +111,18 @@ def read_config(path: str | Path) -> dict:
         raise ValueError(f"config_path {path} is not a file")
     text = path.read_text()
     if path.suffix == ".json":
-        return json.loads(text)
-    yaml = require("yaml", "opend4rt", "reading model.yaml (or pass the config as JSON)")
-    return yaml.safe_load(text)
+        parse, errors = json.loads, (ValueError,)
+    else:
+        yaml = require("yaml", "opend4rt", "reading model.yaml (or pass the config as JSON)")
+        parse, errors = yaml.safe_load, (yaml.YAMLError,)
+    try:
+        config = parse(text)
+    except errors as err:
+        reason = " ".join(str(err).split())
+        raise ValueError(f"cannot read the OpenD4RT config {path}: {reason}") from None
+    if not isinstance(config, dict):
+        raise ValueError(f"the OpenD4RT config {path} holds {type(config).__name__}, not a mapping")
+    return config
 
 
 def _find_config(checkpoint_path: Path) -> Path:

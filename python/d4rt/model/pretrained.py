@@ -8,14 +8,11 @@ is converted once and the d4rt folder cached beside the download (``d4rt.model.h
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
-import struct
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file
 
 from d4rt.device import resolve_device
 
@@ -23,6 +20,7 @@ from . import hub
 from .config import D4RTConfig
 from .d4rt import CONFIG_NAME, D4RT, WEIGHTS_NAME, check_dtype
 from .opend4rt import convert_opend4rt, from_opend4rt
+from .weights_file import read_safetensors, read_safetensors_as
 
 
 def load(
@@ -61,35 +59,9 @@ def load_folder(directory: str | Path, *, dtype: torch.dtype | None = None, **ov
         config = config.replace(**overrides)
     path = directory / WEIGHTS_NAME
     if dtype is None:
-        return D4RT.from_state_dict(config, load_file(str(path)))
+        return D4RT.from_state_dict(config, read_safetensors(path))
     check_dtype(dtype)
     return D4RT.from_state_dict(config, read_safetensors_as(path, dtype), dtype)
-
-
-#: safetensors dtype names -> torch dtypes
-_SAFETENSORS_DTYPES = {"F64": torch.float64, "F32": torch.float32, "F16": torch.float16,
-                       "BF16": torch.bfloat16, "I64": torch.int64, "I32": torch.int32,
-                       "I16": torch.int16, "I8": torch.int8, "U8": torch.uint8, "BOOL": torch.bool}
-
-
-def read_safetensors_as(path: str | Path, dtype: torch.dtype) -> dict[str, torch.Tensor]:
-    """A safetensors file read tensor by tensor with plain reads (no mapping), each floating
-    tensor cast to ``dtype`` before the next is read: peak memory is the cast weights plus
-    the largest tensor (a mapped file would stay resident beside the cast copy)."""
-    out = {}
-    with open(path, "rb") as f:
-        (size,) = struct.unpack("<Q", f.read(8))
-        header = json.loads(f.read(size))
-        header.pop("__metadata__", None)
-        for name, info in sorted(header.items(), key=lambda item: item[1]["data_offsets"][0]):
-            start, stop = info["data_offsets"]
-            f.seek(8 + size + start)
-            raw = bytearray(f.read(stop - start))
-            tensor = torch.frombuffer(raw, dtype=_SAFETENSORS_DTYPES[info["dtype"]]) if raw else \
-                torch.empty(0, dtype=_SAFETENSORS_DTYPES[info["dtype"]])
-            tensor = tensor.reshape(info["shape"])
-            out[name] = tensor.to(dtype) if tensor.is_floating_point() else tensor
-    return out
 
 
 def converted(source: hub.Source) -> Path:
