@@ -3,10 +3,12 @@ adversarial pass — many-videos provenance, mixed folders, folder locks, stale 
 output, one-line errors for bad files. docs/reliability.md lists the promises."""
 
 import json
+import multiprocessing
 import os
 import subprocess
 import sys
 import textwrap
+import time
 import warnings
 from pathlib import Path
 
@@ -307,3 +309,55 @@ def test_hub_names_never_climb(name):
 
     with pytest.raises(ValueError, match="is not a D4RT checkpoint"):
         hub.resolve(name)
+
+
+# ---- kill and re-run: the many-videos mode SIGKILLed anywhere, then run again -----------------
+def _start(argv) -> multiprocessing.Process:
+    """`d4rt ...argv` in a forked child (no interpreter start-up: kill points land in the work)."""
+    def child():
+        torch.set_num_threads(1)
+        os._exit(cli.main([str(a) for a in argv]))
+
+    process = multiprocessing.get_context("fork").Process(target=child)
+    process.start()
+    return process
+
+
+def _arrays(folder: Path) -> dict:
+    with np.load(folder / "reconstruction.npz") as z, np.load(folder / "tracks.npz") as t:
+        return {**{k: z[k] for k in z.files}, **{f"tracks.{k}": t[k] for k in t.files}}
+
+
+def test_killed_anywhere_and_rerun_ends_complete_and_equal(checkpoint, tmp_path):
+    videos = [write_mp4(tmp_path / f"v{i}.mp4", pattern_video(i), fps=6) for i in range(2)]
+    argv = lambda out: ["reconstruct", *videos, "-o", out, "--model", checkpoint, *FAST]  # noqa: E731
+    start = time.perf_counter()
+    reference = _start(argv(tmp_path / "reference"))
+    reference.join()
+    duration = time.perf_counter() - start
+    assert reference.exitcode == 0
+    expected = {v.stem: _arrays(tmp_path / "reference" / v.stem) for v in videos}
+    kills = np.random.default_rng(0).uniform(0.05, 1.0, 21) * duration  # 21 SIGKILLs
+    partial_folders = 0
+    for k, delay in enumerate(kills):
+        out = tmp_path / f"run{k}"
+        run = _start(argv(out))
+        time.sleep(delay)
+        run.kill()
+        run.join()
+        partial_folders += any(f.is_dir() and any(f.iterdir()) and not (f / "reconstruction.npz").exists()
+                               for f in out.glob("v*"))
+        for _ in range(3):
+            rerun = _start(argv(out))
+            rerun.join()
+            if rerun.exitcode == 0:
+                break
+        assert rerun.exitcode == 0, f"kill {k} at {delay:.2f} s"
+        assert {r["status"] for r in json.loads((out / "summary.json").read_text())} <= {"done", "skipped"}
+        assert not list(out.rglob("*.partial*"))
+        for video in videos:
+            got = _arrays(out / video.stem)
+            assert got.keys() == expected[video.stem].keys()
+            for key, value in expected[video.stem].items():
+                np.testing.assert_array_equal(got[key], value, err_msg=f"kill {k}, {video.name}: {key}")
+    assert partial_folders >= 2  # kills landed while outputs were being written, not only between videos
