@@ -76,7 +76,7 @@ def folder_kind(folder: str | Path) -> str:
                          "folder of their own")
     if not (videos or images):
         raise ValueError(f"folder {str(folder)!r} holds no videos ({', '.join(VIDEO_SUFFIXES)}) "
-                         f"and no frames ({', '.join(IMAGE_SUFFIXES)})")
+                         f"and no images ({', '.join(IMAGE_SUFFIXES)})")
     return "videos" if videos else "frames"
 
 
