@@ -1,8 +1,11 @@
 """Exports read back: npz, PLY, COLMAP text, tracks CSV/npz; quaternions; atomic writes."""
 
+import os
+
 import numpy as np
 import pytest
 
+from d4rt.atomic import atomic_dir
 from d4rt.io.export import (
     atomic_path,
     load_reconstruction,
@@ -121,7 +124,7 @@ def test_colmap_text_model(tmp_path):
         assert cid == t + 1 and name == f"frame_{t:05d}.png"
         np.testing.assert_allclose(quat_to_matrix(np.array(vals[:4])), rec.world_to_cam[t, :3, :3], atol=1e-9)
         np.testing.assert_allclose(vals[4:], rec.world_to_cam[t, :3, 3], atol=1e-9)
-    assert not any(p.name.endswith(".partial.txt") for p in (tmp_path / "colmap").iterdir())
+    assert not any(".partial" in p.name for p in (tmp_path / "colmap").iterdir())
 
 
 def test_colmap_folder_reads_in_pycolmap(tmp_path):
@@ -199,3 +202,25 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
         tmp.write_bytes(b"half")
         raise RuntimeError("interrupted")
     assert not target.exists() and list(tmp_path.iterdir()) == []
+    with atomic_path(target) as a, atomic_path(target) as b:  # two writers: two names
+        assert a != b and a.suffix == ".npz" and str(os.getpid()) in a.name
+        a.write_bytes(b"a")
+        b.write_bytes(b"b")
+    assert target.read_bytes() == b"a" and list(tmp_path.iterdir()) == [target]
+
+
+def test_atomic_dir_publishes_whole_folders(tmp_path):
+    target = tmp_path / "folder"
+    with pytest.raises(RuntimeError), atomic_dir(target) as tmp:
+        (tmp / "a.txt").write_text("half")
+        raise RuntimeError("interrupted")
+    assert list(tmp_path.iterdir()) == []
+    for text in ("one", "two"):  # a new folder, then one replacing it
+        with atomic_dir(target) as tmp:
+            (tmp / "a.txt").write_text(text)
+        assert [p.name for p in tmp_path.iterdir()] == ["folder"]
+        assert (target / "a.txt").read_text() == text
+    (target / "mine.txt").write_text("not the writer's")
+    with pytest.raises(ValueError, match=r"mine\.txt"), atomic_dir(target) as tmp:
+        (tmp / "a.txt").write_text("three")
+    assert (target / "mine.txt").exists() and [p.name for p in tmp_path.iterdir()] == ["folder"]

@@ -311,6 +311,29 @@ def test_checkpoint_round_trip_bit_exact(tmp_path):
     )
 
 
+def test_save_pretrained_is_atomic(tmp_path, monkeypatch):
+    import d4rt.model.d4rt as module
+
+    good = micro()
+    good.save_pretrained(tmp_path / "ckpt")
+    before = {p.name: p.read_bytes() for p in (tmp_path / "ckpt").iterdir()}
+    save_file = module.save_file
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt  # stands for a kill after config.json, before the weights
+
+    monkeypatch.setattr(module, "save_file", killed)
+    for folder in ("new", "ckpt"):  # a new folder, and one replacing a good one
+        with pytest.raises(KeyboardInterrupt):
+            micro(dec_depth=3).save_pretrained(tmp_path / folder)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]  # nothing half-written
+    assert {p.name: p.read_bytes() for p in (tmp_path / "ckpt").iterdir()} == before
+    monkeypatch.setattr(module, "save_file", save_file)
+    micro(dec_depth=3).save_pretrained(tmp_path / "ckpt")  # replaced whole
+    assert D4RT.from_pretrained(tmp_path / "ckpt").config.dec_depth == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]
+
+
 def test_mismatched_checkpoint_lists_keys(tmp_path):
     micro(dec_depth=3).save_pretrained(tmp_path / "deep")
     model = micro()

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from d4rt.atomic import atomic_dir
+
 # name -> (numpy dtype kind accepted, dtype stored, trailing shape after the leading dims)
 _ARRAY_FIELDS: dict[str, tuple[str, type, tuple[int, ...]]] = {
     "video": ("u", np.uint8, (3,)),
@@ -198,19 +200,17 @@ class Clip:
 
     def save_dir(self, path: str | Path) -> Path:
         """Write a clip folder: ``header.json`` + one uncompressed ``<field>.npy`` per array,
-        so :meth:`load_dir` can memory-map it. Written under a temporary name and renamed,
-        so a folder that exists is complete."""
+        so :meth:`load_dir` can memory-map it. Written under a temporary name and renamed
+        (`d4rt.atomic.atomic_dir`), so a folder that exists is complete."""
         path = Path(path)
-        tmp = path.with_name(path.name + ".partial")
-        tmp.mkdir(parents=True, exist_ok=True)
-        for name in _ARRAY_FIELDS:
-            value = getattr(self, name)
-            if value is not None:
-                np.save(tmp / f"{name}.npy", value)
-        header = {"name": self.name, "source": self.source, "meta": self.meta, "format": 1,
-                  "shapes": clip_shapes(self)}
-        (tmp / CLIP_HEADER).write_text(json.dumps(header))
-        tmp.replace(path)
+        with atomic_dir(path) as tmp:
+            for name in _ARRAY_FIELDS:
+                value = getattr(self, name)
+                if value is not None:
+                    np.save(tmp / f"{name}.npy", value)
+            header = {"name": self.name, "source": self.source, "meta": self.meta, "format": 1,
+                      "shapes": clip_shapes(self)}
+            (tmp / CLIP_HEADER).write_text(json.dumps(header))
         return path
 
     @classmethod

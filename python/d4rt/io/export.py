@@ -1,19 +1,18 @@
 """Exports of a Reconstruction: npz, coloured PLY, COLMAP text model, tracks as npz/CSV.
 
-Every writer first writes ``<stem>.partial<suffix>`` and renames it when complete, so an
-interrupted run never leaves a file that looks finished.
+Every writer first writes a unique temporary sibling (`d4rt.atomic.atomic_path`) and renames
+it when complete, so an interrupted run never leaves a file that looks finished.
 """
 
 from __future__ import annotations
 
-import os
 import warnings
-from contextlib import contextmanager
 from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 
+from d4rt.atomic import atomic_path
 from d4rt.io.video import to_uint8
 from d4rt.types import Reconstruction, Tracks
 
@@ -21,20 +20,6 @@ RECONSTRUCTION_ARRAYS = ("depth", "confidence", "normals", "points", "colors", "
                          "world_to_cam", "camera_ok")
 #: arrays a reconstruction may lack (maps not asked for with ``reconstruct(outputs=...)``)
 OPTIONAL_ARRAYS = ("depth", "confidence", "normals", "points")
-
-
-@contextmanager
-def atomic_path(path: str | Path):
-    """Yield a temporary sibling path; rename it onto ``path`` only on success."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.partial{path.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def save_reconstruction(rec, path: str | Path, *, depth_dtype: str = "float32") -> Path:

@@ -8,6 +8,7 @@ import torch
 from safetensors.torch import save_file
 from torch import nn
 
+from d4rt.atomic import atomic_dir
 from d4rt.types import Prediction, Queries
 
 from .config import D4RTConfig
@@ -336,12 +337,14 @@ class D4RT(nn.Module):
 
     # ---- checkpoints -------------------------------------------------------------------
     def save_pretrained(self, directory: str | Path) -> Path:
-        """Write ``model.safetensors`` and ``config.json`` into ``directory``."""
+        """Write ``model.safetensors`` and ``config.json`` as the folder ``directory``,
+        atomically (`d4rt.atomic.atomic_dir`): a folder there is complete, and an old one
+        is replaced whole."""
         directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        self.config.save(directory / CONFIG_NAME)
         state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        save_file(state, str(directory / WEIGHTS_NAME), metadata={"format": "pt"})
+        with atomic_dir(directory) as tmp:
+            self.config.save(tmp / CONFIG_NAME)
+            save_file(state, str(tmp / WEIGHTS_NAME), metadata={"format": "pt"})
         return directory
 
     def load_weights(self, state_dict: dict[str, torch.Tensor], *, assign: bool = False) -> None:

@@ -9,8 +9,6 @@ is converted once and the d4rt folder cached beside the download (``d4rt.model.h
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import struct
 from pathlib import Path
 
@@ -94,16 +92,12 @@ def read_safetensors_as(path: str | Path, dtype: torch.dtype) -> dict[str, torch
 
 def converted(source: hub.Source) -> Path:
     """The cached d4rt folder of a Hub OpenD4RT checkpoint, converting it on first use
-    (written to a temporary folder and renamed, so a killed conversion leaves nothing)."""
+    (``save_pretrained`` publishes it atomically, so a killed conversion leaves nothing)."""
     target = source.converted
     if not hub.is_d4rt_dir(target):
-        partial = target.with_name(f"{target.name}.partial-{os.getpid()}")
-        shutil.rmtree(partial, ignore_errors=True)
-        convert_opend4rt(source.path, partial, source.config)
         try:
-            partial.rename(target)
-        except OSError:  # another process finished first
-            shutil.rmtree(partial, ignore_errors=True)
+            convert_opend4rt(source.path, target, source.config)
+        except OSError:  # another process published it first
             if not hub.is_d4rt_dir(target):
                 raise
     return target

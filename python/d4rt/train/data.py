@@ -139,8 +139,8 @@ class ClipsSource(_IndexedSource):
         folder = Path(root)
         if not folder.is_dir():
             raise ValueError(f"{entry}: root {str(root)!r} is not a folder")
-        self.paths = sorted(p for p in folder.iterdir()
-                            if p.suffix == ".npz" or (p / CLIP_HEADER).is_file())
+        self.paths = sorted(p for p in folder.iterdir() if not p.name.startswith(".")  # not temporaries
+                            and (p.suffix == ".npz" or (p / CLIP_HEADER).is_file()))
         if not self.paths:
             raise ValueError(f"{entry}: no Clip .npz files or clip folders in {str(root)!r}")
         for path in self.paths:
