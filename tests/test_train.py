@@ -164,6 +164,16 @@ def test_synthetic_pool_cache_reuses_generated_clips(tmp_path, monkeypatch):
         other.clip(np.random.default_rng(0))
 
 
+class _WritesMarker:
+    """Unpickling it creates the file ``marker`` (stands for any code a crafted file runs)."""
+
+    def __init__(self, marker: Path):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return open, (self.marker, "w")
+
+
 def test_learning_rate_schedule():
     cfg = TrainConfig(steps=100, warmup_steps=10, lr=1e-4, min_lr=1e-6)
     assert lr_factor(0, cfg) == pytest.approx(0.1)
@@ -203,7 +213,7 @@ def test_killed_run_resumes_to_the_same_weights(tmp_path):
     assert killed.poll() is None, "the run finished before it could be killed"
     killed.send_signal(signal.SIGKILL)
     killed.wait()
-    state = torch.load(checkpoint, weights_only=False)
+    state = torch.load(checkpoint, weights_only=True)
     assert 0 < state["step"] < steps
     resumed = run_cli(small_config(tmp_path / "run", steps=steps), tmp_path / "run.json")
     assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()
@@ -213,6 +223,60 @@ def test_killed_run_resumes_to_the_same_weights(tmp_path):
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-6)
     steps_logged = [json.loads(x)["step"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert steps_logged == list(range(1, steps + 1))
+
+
+def test_resume_refuses_a_checkpoint_that_would_run_code(tmp_path):
+    out, marker = tmp_path / "run", tmp_path / "ran"
+    out.mkdir()
+    torch.save({"step": 1, "model": _WritesMarker(marker)}, out / "checkpoint.pt")
+    with pytest.raises(ValueError, match="refusing to resume from .*checkpoint.pt"):
+        Trainer(TrainConfig(**small_config(out)))
+    assert not marker.exists()
+
+
+KILL_IN_FIRST_SNAPSHOT = """
+import os, signal, sys
+import d4rt.model.d4rt
+from d4rt.train import train
+
+d4rt.model.d4rt.save_file = lambda *args, **kwargs: os.kill(os.getpid(), signal.SIGKILL)
+train(sys.argv[1], progress=False)
+"""
+
+
+def test_interrupted_snapshot_is_redone_on_resume(tmp_path):
+    from d4rt.model import D4RT
+
+    def config(out):
+        return small_config(out, steps=3, checkpoint_every=1, snapshot_steps=[2])
+
+    Trainer(TrainConfig(**config(tmp_path / "ref"))).fit(progress=False)
+    expected = load_file(tmp_path / "ref" / "model_step2" / "model.safetensors")
+
+    def check(out):
+        D4RT.from_pretrained(out / "model_step2")
+        got = load_file(out / "model_step2" / "model.safetensors")
+        for key in expected:
+            torch.testing.assert_close(got[key], expected[key], rtol=0, atol=1e-6)
+
+    # a real SIGKILL while model_step2/ is being written (config.json written, the weights not)
+    (tmp_path / "kill.json").write_text(json.dumps(config(tmp_path / "killed")))
+    killed = subprocess.run([sys.executable, "-c", KILL_IN_FIRST_SNAPSHOT, str(tmp_path / "kill.json")],
+                            stderr=subprocess.PIPE, timeout=300)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr.decode()
+    resumed = run_cli(config(tmp_path / "killed"), tmp_path / "kill.json")
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()
+    check(tmp_path / "killed")
+
+    # a run folder as the old order left it: the step-2 checkpoint, model_step2/ without weights
+    old = Trainer(TrainConfig(**config(tmp_path / "old")))
+    old.train_step(), old.train_step()
+    old.save_checkpoint()
+    (tmp_path / "old" / "model_step2").mkdir()
+    (tmp_path / "old" / "model_step2" / "config.json").write_bytes(
+        (tmp_path / "ref" / "model_step2" / "config.json").read_bytes())
+    Trainer(TrainConfig(**config(tmp_path / "old"))).fit(progress=False)
+    check(tmp_path / "old")
 
 
 def _distributed_worker(rank, world, out, port, fsdp):
@@ -238,7 +302,7 @@ def test_two_processes_match_one_process(tmp_path, fsdp):
     b = load_file(tmp_path / "two" / "model" / "model.safetensors")
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)
-    state = torch.load(tmp_path / "two" / "checkpoint.pt", weights_only=False)
+    state = torch.load(tmp_path / "two" / "checkpoint.pt", weights_only=True)
     assert state["step"] == 3 and set(state["model"]) == set(a)
     log = [json.loads(x) for x in (tmp_path / "two" / "metrics.jsonl").read_text().splitlines()]
     assert [line["step"] for line in log if "val_loss_total" in line] == [2, 3]  # rank 0 only

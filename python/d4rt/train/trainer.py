@@ -1,6 +1,13 @@
 """The trainer: AdamW + warm-up/cosine, bf16 autocast, gradient clipping, DDP/FSDP over
 torchrun, atomic checkpoints that a killed run resumes from, JSON-lines metrics.
 
+Snapshots: ``model_step<N>/`` is published atomically (``save_pretrained``) before the
+step-N checkpoint is written. So after a kill at any point, the snapshot of every step up to
+the latest checkpoint's exists complete, and one that was being made is of a later step:
+the resumed run reaches that step again and makes it. A snapshot folder of the resumed step
+that is incomplete anyway (left by versions that checkpointed first) is re-exported from
+the checkpoint's weights, which are that step's.
+
 Single process:   d4rt train CONFIG.json
 Several:          torchrun --nproc_per_node=N -m d4rt.train CONFIG.json
 """
@@ -10,6 +17,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
+import re
 import time
 from contextlib import nullcontext
 from pathlib import Path
@@ -18,6 +27,7 @@ import torch
 import torch.distributed as dist
 from tqdm.auto import tqdm
 
+from d4rt.atomic import atomic_path
 from d4rt.train.config import TrainConfig
 from d4rt.train.data import TrainStream, ValidationSet
 from d4rt.train.losses import d4rt_loss
@@ -78,12 +88,10 @@ def lr_factor(step: int, config: TrainConfig) -> float:
 
 
 def _atomic_save(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         torch.save(obj, f)
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 class Trainer:
@@ -159,6 +167,7 @@ class Trainer:
 
     # ---- checkpoints -------------------------------------------------------------------
     def _state(self) -> dict:
+        """Tensors and plain values only, so that resuming reads it with weights_only=True."""
         return {"model": self._model_state(), "optimizer": self._optim_state(),
                 "scheduler": self.scheduler.state_dict(), "step": self.step,
                 "rng": torch.get_rng_state(), "config": self.config.to_dict()}
@@ -194,7 +203,15 @@ class Trainer:
         path = self.out / CHECKPOINT
         if not path.exists():
             return
-        state = torch.load(path, map_location=self.device, weights_only=False)
+        try:
+            state = torch.load(path, map_location=self.device, weights_only=True)
+        except pickle.UnpicklingError as err:
+            found = re.search(r"GLOBAL (\S+)", str(err))
+            what = f" ({found.group(1)})" if found else ""
+            raise ValueError(
+                f"refusing to resume from {path}: it holds pickled objects other than tensors "
+                f"and plain values{what}, which can run code; d4rt resumes only from "
+                "checkpoints it wrote") from None
         if self._sharded:
             from torch.distributed.checkpoint.state_dict import (
                 StateDictOptions,
@@ -212,6 +229,19 @@ class Trainer:
         self.step = int(state["step"])
         torch.set_rng_state(state["rng"])
         self._truncate_log()
+        self._redo_snapshot()
+
+    def _redo_snapshot(self) -> None:
+        """Export the snapshot of the resumed step again if its folder is not a complete
+        model (see the module docstring); rank 0 decides for all (FSDP gathers together)."""
+        from d4rt.model.hub import is_d4rt_dir
+
+        folder = self.out / f"model_step{self.step}"
+        redo = [self.step in self.config.snapshot_steps and not is_d4rt_dir(folder)]
+        if self.distributed:
+            dist.broadcast_object_list(redo, src=0)
+        if redo[0]:
+            self.export(folder)
 
     def _truncate_log(self) -> None:
         """Drop metrics logged after the checkpoint we resume from (they will be redone)."""
@@ -315,10 +345,10 @@ class Trainer:
                     if log:
                         log.write(json.dumps(val) + "\n")
                         log.flush()
+                if self.step in cfg.snapshot_steps:  # before the checkpoint (module docstring)
+                    self.export(self.out / f"model_step{self.step}")
                 if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                     self.save_checkpoint()
-                if self.step in cfg.snapshot_steps:
-                    self.export(self.out / f"model_step{self.step}")
         finally:
             bar.close()
             if log:
@@ -326,7 +356,8 @@ class Trainer:
         return self.export(self.out / "model")
 
     def export(self, directory: Path) -> Path:
-        """Write the current weights as a pretrained model folder (safetensors + JSON)."""
+        """Publish the current weights as a pretrained model folder (safetensors + JSON),
+        atomically."""
         state = self._model_state()
         if self.rank == 0:
             plain = type(self.module)(self.module.config)  # unsharded copy of the weights
