@@ -3,6 +3,7 @@ and overfitting one clip."""
 
 import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -149,7 +150,7 @@ def test_synthetic_pool_cache_reuses_generated_clips(tmp_path, monkeypatch):
 
     spec = {"num_frames": 4, "height": 16, "width": 24, "num_tracks": 0}
     first = SyntheticSource(spec, pool=2, cache=str(tmp_path)).clip(np.random.default_rng(0))
-    assert len(list(tmp_path.glob("synthetic_*.pkl"))) == 1
+    assert len(list(tmp_path.glob("synthetic_*.npz"))) == 1
 
     def no_generation(*args):
         raise AssertionError("a cached clip was generated again")
@@ -172,6 +173,31 @@ class _WritesMarker:
 
     def __reduce__(self):
         return open, (self.marker, "w")
+
+
+def test_synthetic_cache_is_npz_and_never_unpickled(tmp_path):
+    from d4rt.data.synthetic import SyntheticConfig, generate, split_seeds
+    from d4rt.train.data import SyntheticSource
+
+    spec = {"num_frames": 4, "height": 16, "width": 24, "num_tracks": 8}
+    source = SyntheticSource(spec, pool=1, cache=str(tmp_path))
+    marker = tmp_path / "ran"
+    stem = f"synthetic_{source.key}_{split_seeds('train')[0]}"
+    with open(tmp_path / f"{stem}.pkl", "wb") as f:  # a pickle planted under the old cache name
+        pickle.dump(_WritesMarker(marker), f)
+    np.savez(tmp_path / f"{stem}.npz", video=np.array([_WritesMarker(marker)], dtype=object))  # new name
+    fresh = generate(SyntheticConfig(**spec), split_seeds("train")[0])
+    for _ in range(2):  # the planted files are replaced by a generated clip, then read back
+        cached = SyntheticSource(spec, pool=1, cache=str(tmp_path)).clip_at(0)
+        assert not marker.exists()
+        for name in ("video", "depth", "normals", "intrinsics", "world_to_cam", "tracks_3d",
+                     "tracks_2d", "visibility", "track_queries", "masks"):
+            assert np.array_equal(getattr(cached, name), getattr(fresh, name)), name
+        assert (cached.name, cached.source, cached.meta) == (fresh.name, fresh.source, fresh.meta)
+        query = Queries(torch.tensor([[0.3, 0.6]]), *(torch.tensor([t]) for t in (0, 3, 1)))
+        assert torch.equal(cached.targets(query).points, fresh.targets(query).points)
+    with np.load(tmp_path / f"{stem}.npz", allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
 
 
 def test_learning_rate_schedule():

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import pickle
+import zipfile
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from d4rt.atomic import atomic_path
 from d4rt.train.augment import photometric, sample_view
 from d4rt.train.depth_queries import sample_depth
 from d4rt.train.losses import Supervision
@@ -50,9 +50,11 @@ class SyntheticSource(_IndexedSource):
     """A pool of ``pool`` synthetic clips of one split (``train`` unless told), generated on
     first use.
 
-    cache: optional folder where generated clips are kept (pickles named by a hash of the
-    generator config and the seed), so a resumed or repeated run does not generate them
-    again (≈ 0.6–2 s per clip). Only point it at folders this project wrote.
+    cache: optional folder where generated clips are kept (``Clip.save`` .npz files, arrays
+    and a JSON header, named by a hash of the generator config and the seed), so a resumed
+    or repeated run does not render them again (≈ 0.6–2 s per clip). A cached clip is read
+    without pickle and its scene, which answers ``targets``, is drawn again from the seed
+    (no rendering); a file there that is not such a clip is regenerated and replaced.
     """
 
     def __init__(self, config: dict | None = None, pool: int = 256, cache: str | None = None,
@@ -73,20 +75,23 @@ class SyntheticSource(_IndexedSource):
         self._get = lru_cache(maxsize=pool)(self._load)
 
     def _load(self, j: int):
-        from d4rt.data.synthetic import generate
+        from d4rt.data import Clip
+        from d4rt.data.scene_gen import sample_scene
+        from d4rt.data.synthetic import SyntheticClip, generate
 
         seed = self.seeds[j]
-        path = self.cache / f"synthetic_{self.key}_{seed}.pkl" if self.cache else None
+        path = self.cache / f"synthetic_{self.key}_{seed}.npz" if self.cache else None
         if path is not None and path.exists():
-            with open(path, "rb") as f:
-                return pickle.load(f)
+            try:
+                saved = Clip.load(path)
+            except (ValueError, OSError, zipfile.BadZipFile):
+                pass  # not a clip this cache wrote: generated again below
+            else:
+                return SyntheticClip(**saved.clip_fields(), scene=sample_scene(self.config, seed))
         clip = _single_threaded(generate, self.config, seed)
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-            with open(tmp, "wb") as f:
-                pickle.dump(clip, f)
-            os.replace(tmp, path)
+            with atomic_path(path) as tmp:
+                clip.save(tmp)
         return clip
 
     def __len__(self) -> int:
