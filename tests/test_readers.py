@@ -144,7 +144,7 @@ def test_read_tapvid3d(tmp_path, clip, with_extrinsics):
     f = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
     t, x, y = clip.track_queries.T
     payload = dict(
-        images_jpeg_bytes=np.array([jpeg_bytes(v) for v in clip.video], dtype=object),
+        images_jpeg_bytes=[jpeg_bytes(v) for v in clip.video],  # as tapnet writes them: fixed-width bytes
         tracks_XYZ=cam.transpose(1, 0, 2).astype(np.float32),
         visibility=clip.visibility.T,
         queries_xyt=np.stack([x, y, t], -1).astype(np.float32),
@@ -173,6 +173,28 @@ def test_read_tapvid3d(tmp_path, clip, with_extrinsics):
     np.savez(tmp_path / "bad.npz", tracks_XYZ=payload["tracks_XYZ"])
     with pytest.raises(ValueError, match="lacks TAPVid-3D keys"):
         R.read_tapvid3d(tmp_path / "bad.npz")
+
+
+class _WritesMarker:
+    """Unpickling it creates the file ``marker`` (stands for any code a crafted file runs)."""
+
+    def __init__(self, marker: Path):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return open, (self.marker, "w")
+
+
+def test_tapvid3d_pickled_objects_are_refused_not_run(tmp_path, clip):
+    marker = tmp_path / "ran"
+    frames = np.array([_WritesMarker(marker)] * clip.num_frames, dtype=object)
+    payload = dict(images_jpeg_bytes=frames, tracks_XYZ=np.zeros((clip.num_frames, 1, 3), np.float32),
+                   visibility=np.zeros((clip.num_frames, 1), bool),
+                   queries_xyt=np.zeros((1, 3), np.float32), fx_fy_cx_cy=np.ones(4, np.float32))
+    np.savez(tmp_path / "evil.npz", **payload)
+    with pytest.raises(ValueError, match="images_jpeg_bytes holds pickled Python objects"):
+        R.read_tapvid3d(tmp_path / "evil.npz")
+    assert not marker.exists()
 
 
 # ---------------------------------------------------------------------------- PointOdyssey

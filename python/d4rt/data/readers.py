@@ -257,23 +257,38 @@ def read_tapvid3d(path: str | Path) -> Clip:
     Without extrinsics the clip's world is each frame's camera: ``world_to_cam`` = identity and
     ``tracks_3d`` = the camera-frame positions (``meta["world"] = "camera"``). With them,
     ``tracks_3d`` is in that world. ``meta["fx_fy_cx_cy"]`` keeps the intrinsics exactly.
-    The file stores Python bytes objects, so it is opened with ``allow_pickle=True``:
-    read only files you trust.
+
+    The file is read without pickle: tapnet's scripts store the frames as a fixed-width
+    bytes array. A field stored as pickled Python objects (an object array) is refused with
+    a ValueError, since unpickling a file can run any code in it.
     """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"no such TAPVid-3D file {str(path)!r}")
-    with np.load(path, allow_pickle=True) as data:
+    with np.load(path, allow_pickle=False) as data:
         missing = {"images_jpeg_bytes", "tracks_XYZ", "visibility", "queries_xyt",
                    "fx_fy_cx_cy"} - set(data.files)
         if missing:
             raise ValueError(f"{str(path)!r} lacks TAPVid-3D keys {sorted(missing)}")
-        video = _decode_images(data["images_jpeg_bytes"])
-        xyz = np.asarray(data["tracks_XYZ"], dtype=np.float64)
-        vis = np.asarray(data["visibility"]).astype(bool)
-        queries = np.asarray(data["queries_xyt"], dtype=np.float64)
-        f = np.asarray(data["fx_fy_cx_cy"], dtype=np.float64).reshape(-1)
-        w2c = data["extrinsics_w2c"] if "extrinsics_w2c" in data.files else None
+
+        def field(key: str) -> np.ndarray:
+            try:
+                return data[key]
+            except ValueError as err:
+                if "allow_pickle" not in str(err):
+                    raise
+                raise ValueError(
+                    f"{str(path)!r}: {key} holds pickled Python objects, which d4rt does not "
+                    "load from files it did not write (unpickling can run arbitrary code); "
+                    "if you trust the file, re-save the field as a plain array "
+                    "(frames: np.asarray(list(frames)), fixed-width bytes)") from None
+
+        video = _decode_images(field("images_jpeg_bytes"))
+        xyz = np.asarray(field("tracks_XYZ"), dtype=np.float64)
+        vis = np.asarray(field("visibility")).astype(bool)
+        queries = np.asarray(field("queries_xyt"), dtype=np.float64)
+        f = np.asarray(field("fx_fy_cx_cy"), dtype=np.float64).reshape(-1)
+        w2c = field("extrinsics_w2c") if "extrinsics_w2c" in data.files else None
     T, H, W = video.shape[:3]
     if xyz.ndim != 3 or xyz.shape[0] != T or xyz.shape[2] != 3 or vis.shape != xyz.shape[:2]:
         raise ValueError(f"{str(path)!r}: tracks_XYZ {xyz.shape} / visibility {vis.shape} "
