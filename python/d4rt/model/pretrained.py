@@ -8,8 +8,6 @@ is converted once and the d4rt folder cached beside the download (``d4rt.model.h
 
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 
 import torch
@@ -66,16 +64,12 @@ def load_folder(directory: str | Path, *, dtype: torch.dtype | None = None, **ov
 
 def converted(source: hub.Source) -> Path:
     """The cached d4rt folder of a Hub OpenD4RT checkpoint, converting it on first use
-    (written to a temporary folder and renamed, so a killed conversion leaves nothing)."""
+    (``save_pretrained`` publishes it atomically, so a killed conversion leaves nothing)."""
     target = source.converted
     if not hub.is_d4rt_dir(target):
-        partial = target.with_name(f"{target.name}.partial-{os.getpid()}")
-        shutil.rmtree(partial, ignore_errors=True)
-        convert_opend4rt(source.path, partial, source.config)
         try:
-            partial.rename(target)
-        except OSError:  # another process finished first
-            shutil.rmtree(partial, ignore_errors=True)
+            convert_opend4rt(source.path, target, source.config)
+        except OSError:  # another process published it first
             if not hub.is_d4rt_dir(target):
                 raise
     return target
