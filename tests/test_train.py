@@ -377,3 +377,16 @@ def test_tiny_model_overfits_one_clip(tmp_path):
     assert time.time() - start < 60
     log = [json.loads(x) for x in (tmp_path / "fit" / "metrics.jsonl").read_text().splitlines()]
     assert log[-1]["loss_points_l1"] < log[0]["loss_points_l1"] / 10
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04cut"])
+def test_resume_from_an_empty_or_truncated_checkpoint_is_one_line(tmp_path, capsys, content):
+    from d4rt.cli import main
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "checkpoint.pt").write_bytes(content)
+    (tmp_path / "c.json").write_text(json.dumps(small_config(out, steps=2)))
+    assert main(["train", str(tmp_path / "c.json"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("d4rt: error: cannot resume from") and "truncated" in err[0]

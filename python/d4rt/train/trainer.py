@@ -212,6 +212,10 @@ class Trainer:
                 f"refusing to resume from {path}: it holds pickled objects other than tensors "
                 f"and plain values{what}, which can run code; d4rt resumes only from "
                 "checkpoints it wrote") from None
+        except (EOFError, RuntimeError, OSError) as err:  # torch's errors for an empty or cut file
+            reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise ValueError(f"cannot resume from {path}: empty, truncated or not a d4rt checkpoint "
+                             f"({reason}); restore it, or remove it to start the run over") from None
         if self._sharded:
             from torch.distributed.checkpoint.state_dict import (
                 StateDictOptions,
