@@ -317,7 +317,7 @@ def test_track_decodes_no_maps(clip, rec):
     model = OracleModel(clip)
     tracks = d4rt.track(clip.video, clip.track_queries, model, progress=False)
     n, frames = len(clip.track_queries), clip.num_frames
-    assert model.queries_decoded == 2 * frames * 16 * 16 + 2 * n * frames  # cameras + tracks only
+    assert model.queries_decoded == 2 * n * frames  # tracks only: one chunk's world needs no cameras
     expected = rec.track(clip.track_queries)
     np.testing.assert_array_equal(tracks.points_world, expected.points_world)
     np.testing.assert_array_equal(tracks.visibility, expected.visibility)
@@ -384,3 +384,76 @@ def test_long_video_dense_tracking_encodes_each_chunk_once_forward(order):
     model.encodes = 0
     rec.track([[0, 5.0, 5.0], [0, 20.0, 12.0]])  # frame-0 points: the forward sweep alone
     assert model.encodes <= chunks
+
+
+def _five_chunks():
+    clip = generate(SyntheticConfig(num_frames=20, height=24, width=32, num_tracks=8), seed=12)
+    return clip, dict(overlap=2, progress=False)
+
+
+def test_a_scene_encodes_each_chunk_once_for_every_question():
+    """Cameras, 256 tracks, maps and Algorithm 1 on a 5-chunk video: 5 encodes in all, and the
+    same answers as the one-call functions."""
+    import d4rt
+
+    clip, options = _five_chunks()
+    model = CountingOracle(clip, max_frames=6)
+    scene = d4rt.encode(clip.video, model, **options)
+    assert len(scene.chunks) == 5 and model.encodes == 0  # encoded lazily
+    cams = scene.cameras()
+    points = np.stack(np.meshgrid(np.arange(16) * 2.0 + 0.5, np.arange(16) * 1.5 + 0.5), -1).reshape(-1, 2)
+    tracks = scene.track(np.concatenate([np.zeros((256, 1)), points], 1))
+    rec = scene.reconstruct(resolution=(6, 8))
+    dense = scene.track_all((6, 8), tracks_per_batch=16)
+    assert model.encodes == 5 and scene.encodes == 5
+    assert dense.stats["coverage"] == 1.0
+    np.testing.assert_array_equal(cams.world_to_cam, rec.world_to_cam)
+    one_call = reconstruct(clip.video, CountingOracle(clip, max_frames=6), resolution=(6, 8), **options)
+    for name in ("depth", "points", "intrinsics", "world_to_cam", "camera_ok"):
+        np.testing.assert_array_equal(getattr(rec, name), getattr(one_call, name), err_msg=name)
+    counting = CountingOracle(clip, max_frames=6)
+    direct = d4rt.track(clip.video, tracks.queries, counting, **options)
+    assert counting.encodes == 5  # d4rt.track on the same video: each chunk once
+    np.testing.assert_array_equal(direct.points_world, tracks.points_world)
+
+
+def test_a_scene_beyond_its_memory_budget_encodes_again_with_the_same_answers(monkeypatch):
+    import d4rt
+    from d4rt.pipeline import scene as scene_module
+
+    clip, options = _five_chunks()
+    kept = d4rt.encode(clip.video, CountingOracle(clip, max_frames=6), **options).reconstruct(resolution=(6, 8))
+    monkeypatch.setattr(scene_module, "_nbytes", lambda encoded: 100)  # the oracle's chunks hold no tensors
+    model = CountingOracle(clip, max_frames=6)
+    scene = d4rt.encode(clip.video, model, memory_budget=150, **options)  # room for one chunk
+    rec = scene.reconstruct(resolution=(6, 8))
+    assert model.encodes == 10  # cameras, then maps, each visiting the 5 chunks
+    np.testing.assert_array_equal(rec.points, kept.points)
+
+
+def test_scene_query_answers_raw_queries_in_the_video_scale(clip):
+    """The paper's raw (u, v, t_src, t_tgt, t_cam) interface: on one chunk the oracle's exact
+    labels; across chunks with a wrong per-chunk scale, the scale of the video."""
+    import d4rt
+    from d4rt.types import Queries
+
+    uv = torch.tensor([[0.3, 0.4], [0.7, 0.2], [0.5, 0.5]])
+    queries = Queries(uv, torch.tensor([0, 2, 5]), torch.tensor([1, 2, 7]), torch.tensor([0, 3, 6]))
+    model = OracleModel(clip)
+    np.testing.assert_allclose(d4rt.encode(clip.video, model, progress=False).query(queries).points,
+                               clip.targets(queries).points, atol=1e-6)
+    scaled = OracleModel(clip, max_frames=4, chunk_scale=lambda start: 1.0 + start)
+    scene = d4rt.encode(clip.video, scaled, overlap=2, progress=False)
+    got = scene.query(queries)
+    np.testing.assert_allclose(got.points, clip.targets(queries).points, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="one chunk"):
+        scene.query(Queries(uv[:1], torch.tensor([0]), torch.tensor([7]), torch.tensor([0])))
+
+
+def test_encoded_chunk_size_counts_tokens_keys_values_and_frames(checkpoint):
+    from d4rt.model import D4RT
+    from d4rt.pipeline.scene import _nbytes
+
+    encoded = D4RT.from_pretrained(checkpoint).encode(torch.zeros(4, 24, 32, 3, dtype=torch.uint8))
+    tensors = [encoded.F, encoded.frames, encoded.aspect_ratio, *(t for kv in encoded.kv for t in kv)]
+    assert _nbytes(encoded) == sum(t.numel() * t.element_size() for t in tensors) > 0

@@ -16,6 +16,8 @@ _LAZY = {
     "Queries": "d4rt.types",
     "Prediction": "d4rt.types",
     "D4RT": "d4rt.model",
+    "encode": "d4rt.pipeline",
+    "Scene": "d4rt.pipeline",
     "reconstruct": "d4rt.pipeline",
     "track": "d4rt.pipeline",
     "Tracks": "d4rt.types",

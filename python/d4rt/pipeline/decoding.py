@@ -16,7 +16,7 @@ from d4rt.types import Prediction, Queries
 STREAM_STEP = 1 << 16
 
 
-def encode(model, frames: np.ndarray, autocast: bool = True):
+def encode_frames(model, frames: np.ndarray, autocast: bool = True):
     """Encode (T,H,W,3) frames (bf16 autocast unless ``autocast=False``), repeating the last
     one up to a multiple of the model's tubelet length (those frames are never queried)."""
     step = getattr(model.config, "tubelet", (1,))[0]

@@ -1,29 +1,30 @@
 """Long videos (paper appendix B): overlapping chunks aligned by Sim(3).
 
-Each chunk is reconstructed on its own with its first frame as world. Consecutive chunks
-are aligned on the points of their shared frames (a coarse grid of the same pixels, the
-most confident ``keep_ratio`` of them, Rust ``align_chunks``), the pairwise Sim(3)s are
+Each chunk's cameras are estimated on its own with its first frame as world. Consecutive
+chunks are aligned on the points of their shared frames (a coarse grid of the same pixels,
+the most confident ``keep_ratio`` of them, Rust ``align_chunks``), the pairwise Sim(3)s are
 chained into chunk 0's frame, and the world is finally moved to the camera of the
-reference frame. Only one chunk's scene is held in memory at a time; a frame belongs to
-the first chunk holding it.
+reference frame. A frame belongs to the first chunk holding it. The encoded chunks come
+from a :class:`d4rt.pipeline.scene.Scene`, which keeps them within its memory budget.
 """
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from d4rt import geometry
 from d4rt.geometry import invert_rigid
-from d4rt.pipeline.cameras import estimate_cameras
-from d4rt.pipeline.decoding import decode, encode, query_bar
-from d4rt.pipeline.maps import FrameMaps, announce_maps, count_map_queries, decode_maps, sample_colors
+from d4rt.pipeline.cameras import Cameras, estimate_cameras
+from d4rt.pipeline.decoding import decode
+from d4rt.pipeline.maps import FrameMaps, decode_maps
 from d4rt.pipeline.tracking import DenseSweep, SceneTracker, Tracker
 from d4rt.queries import frame_queries, grid_uv
-from d4rt.types import Queries, Reconstruction
+from d4rt.types import Queries
 
 
 def plan_chunks(num_frames: int, length: int, overlap: int) -> list[tuple[int, int]]:
@@ -43,64 +44,73 @@ def plan_chunks(num_frames: int, length: int, overlap: int) -> list[tuple[int, i
 ALIGN_GRID = (32, 32)
 
 
-def reconstruct_chunked(frames, model, *, grid, outputs, reference, chunk_length, overlap,
-                        keep_ratio, camera_options, decode_options):
-    """Chunked reconstruction of ``frames`` (T,H,W,3) with validated options; see the module
-    docstring. Each chunk's maps are written into the final arrays as soon as its chained
-    Sim(3) is known; overlap frames are decoded on the coarse ALIGN_GRID only in the later
-    chunk (their maps come from the earlier one)."""
-    num_frames, height, width, _ = frames.shape
-    chunks = plan_chunks(num_frames, chunk_length, overlap)
-    progress = decode_options["progress"]
-    maps = FrameMaps.allocate(num_frames, grid, outputs)
+@dataclass
+class Alignment:
+    """A chunked video's cameras and chunk Sim(3)s: ``cameras`` of every frame (world =
+    camera of the reference frame), ``chained`` (s, R, t) per chunk into chunk 0's frame,
+    ``to_reference`` (4,4) from chunk 0's frame into the world."""
+
+    cameras: Cameras
+    chained: list[tuple[float, np.ndarray, np.ndarray]]
+    to_reference: np.ndarray
+
+
+def align(scene) -> Alignment:
+    """Cameras of each chunk of ``scene`` (a :class:`d4rt.pipeline.scene.Scene`) with its
+    first frame as world, consecutive chunks aligned on the points of their shared frames,
+    chained into chunk 0's frame and moved to the camera of the reference frame. A frame's
+    camera comes from the first chunk holding it."""
+    num_frames, chunks = scene.num_frames, scene.chunks
     intrinsics = np.zeros((num_frames, 3, 3))
     cam_to_world = np.zeros((num_frames, 4, 4))
     ok = np.zeros(num_frames, bool)
-    pairwise, aligned, handover = [], True, None
-    total = count_map_queries(num_frames, grid, outputs)
-    bar = None
+    pairwise, aligned, handover, rate = [], True, None, None
     for k, (a, b) in enumerate(chunks):
-        scene = encode(model, frames[a:b], autocast=decode_options["autocast"])
-        cams = estimate_cameras(model, scene, reference=0, **camera_options, **decode_options)
-        if bar is None:
-            announce_maps(num_frames, grid, outputs, total, cams.queries_per_second, progress)
-            bar = query_bar(total, f"maps ({len(chunks)} chunks)", progress)
+        encoded = scene.chunk(k)
+        cams = estimate_cameras(scene.model, encoded, reference=0, **scene.camera_options, **scene.decode_options)
+        rate = rate or cams.queries_per_second
         if k > 0:
-            here = _alignment_points(model, scene, range(handover[2] - a), decode_options)
-            fit = geometry.align_chunks(handover[0], here[0], handover[1], here[1],
-                                        keep_ratio=keep_ratio)
+            here = _alignment_points(scene.model, encoded, range(handover[2] - a), scene.decode_options)
+            fit = geometry.align_chunks(handover[0], here[0], handover[1], here[1], keep_ratio=scene.keep_ratio)
             if not bool(np.asarray(fit.ok)):
                 warnings.warn(f"chunk {k} could not be aligned to chunk {k - 1} (degenerate overlap); "
                               f"the cameras of chunks >= {k} are flagged", stacklevel=2)
             pairwise.append(fit)
             aligned = aligned and bool(np.asarray(fit.ok))
         sim3 = _chain(pairwise)[-1]
-        first = a if k == 0 else chunks[k - 1][1]  # frames before it belong to chunk k - 1
-        mine = np.arange(first, b)
-        decode_maps(model, scene, maps, frames=mine - a, rows=mine, reference=0,
-                    decode_options=decode_options, sim3=sim3, bar=bar)
+        mine = _owned(chunks, k)
         intrinsics[mine] = cams.intrinsics[mine - a]
         cam_to_world[mine] = geometry.apply_sim3_to_poses(*sim3, cams.cam_to_world[mine - a])
         ok[mine] = cams.ok[mine - a] & aligned
         if k + 1 < len(chunks):
             shared = range(chunks[k + 1][0] - a, b - a)
-            handover = (*_alignment_points(model, scene, shared, decode_options), b)
-        del scene
-    bar.close()
+            handover = (*_alignment_points(scene.model, encoded, shared, scene.decode_options), b)
+    to_reference = invert_rigid(cam_to_world[scene.reference])
+    cam_to_world = to_reference @ cam_to_world
+    cameras = Cameras(intrinsics=intrinsics, world_to_cam=invert_rigid(cam_to_world), cam_to_world=cam_to_world,
+                      ok=ok, queries_per_second=rate)
+    return Alignment(cameras, _chain(pairwise), to_reference)
 
-    to_reference = invert_rigid(cam_to_world[reference])
+
+def _owned(chunks: list[tuple[int, int]], k: int) -> np.ndarray:
+    """The frames chunk k answers for: those not in an earlier chunk."""
+    a, b = chunks[k]
+    return np.arange(a if k == 0 else chunks[k - 1][1], b)
+
+
+def decode_chunked_maps(scene, maps: FrameMaps, bar) -> None:
+    """Each chunk's maps of the frames it answers for (overlap frames come from the earlier
+    chunk), moved by its chained Sim(3) and then into the world, in place frame by frame."""
+    alignment = scene.alignment()
+    for k, (a, _) in enumerate(scene.chunks):
+        mine = _owned(scene.chunks, k)
+        decode_maps(scene.model, scene.chunk(k), maps, frames=mine - a, rows=mine, reference=0,
+                    decode_options=scene.decode_options, sim3=alignment.chained[k], bar=bar)
     if maps.points is not None:
-        r, t = to_reference[:3, :3].astype(np.float32), to_reference[:3, 3].astype(np.float32)
+        m = alignment.to_reference
+        r, t = m[:3, :3].astype(np.float32), m[:3, 3].astype(np.float32)
         for row in maps.points:  # in place, one frame at a time
             row[...] = row @ r.T + t
-    cam_to_world = to_reference @ cam_to_world
-    tracker = ChunkedTracker(model, frames, chunks, _chain(pairwise), to_reference, decode_options)
-    return Reconstruction(
-        depth=maps.depth, confidence=maps.confidence, normals=maps.normals, points=maps.points,
-        colors=sample_colors(frames, grid) if outputs else None, intrinsics=intrinsics,
-        world_to_cam=invert_rigid(cam_to_world), camera_ok=ok, reference=reference,
-        video_size=(height, width), grid=grid, tracker=tracker,
-    )
 
 
 def _alignment_points(model, scene, frames, decode_options) -> tuple[np.ndarray, np.ndarray]:
@@ -134,24 +144,19 @@ class ChunkedTracker(Tracker):
 
     visibility_threshold = 0.5
 
-    def __init__(self, model, frames, chunks, chained, to_reference, decode_options):
-        self.model, self.frames, self.chunks = model, frames, chunks
-        self.chained, self.to_reference = chained, to_reference
-        self.decode_options = decode_options
-        self.num_frames, self.height, self.width = frames.shape[:3]
-        self._scenes: dict[int, SceneTracker] = {}
+    def __init__(self, scene):
+        alignment = scene.alignment()
+        self.scene, self.model, self.chunks = scene, scene.model, scene.chunks
+        self.chained, self.to_reference = alignment.chained, alignment.to_reference
+        self.decode_options = scene.decode_options
+        self.num_frames, self.height, self.width = scene.frames.shape[:3]
         self.queries_issued = 0  # track queries decoded so far, over all calls
 
     def _tracker(self, k: int) -> SceneTracker:
-        """Chunk k's tracker: one chunk's scene is held at a time (the sweeps visit the
-        chunks in order, so each is encoded once per sweep)."""
-        if k not in self._scenes:
-            self._scenes.clear()  # free the previous scene before encoding the next
-            a, b = self.chunks[k]
-            scene = encode(self.model, self.frames[a:b], autocast=self.decode_options["autocast"])
-            self._scenes[k] = SceneTracker(self.model, scene, reference=0,
-                                           decode_options=self.decode_options, num_frames=b - a)
-        return self._scenes[k]
+        """Chunk k's tracker, on the scene's encoded chunk (kept within its memory budget)."""
+        a, b = self.chunks[k]
+        return SceneTracker(self.model, self.scene.chunk(k), reference=0, decode_options=self.decode_options,
+                            num_frames=b - a)
 
     def decode_tracks(self, uv: torch.Tensor, t_src: torch.Tensor, world: bool = True) -> dict:
         """Same contract as SceneTracker.decode_tracks, over the whole video: a forward sweep

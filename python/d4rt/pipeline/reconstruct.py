@@ -1,4 +1,4 @@
-"""``d4rt.reconstruct``: one call from a video to a complete 4D reconstruction."""
+"""``d4rt.encode``, and the one-call ``d4rt.reconstruct`` / ``d4rt.track`` over its Scene."""
 
 from __future__ import annotations
 
@@ -6,20 +6,10 @@ import numpy as np
 
 from d4rt.device import default_autocast, resolve_device
 from d4rt.io.video import as_video
-from d4rt.pipeline.cameras import estimate_cameras
-from d4rt.pipeline.decoding import encode, query_bar
-from d4rt.pipeline.longvideo import reconstruct_chunked
-from d4rt.pipeline.maps import (
-    DEFAULT_OUTPUTS,
-    FrameMaps,
-    announce_maps,
-    check_outputs,
-    count_map_queries,
-    decode_maps,
-    map_grid,
-    sample_colors,
-)
-from d4rt.pipeline.tracking import SceneTracker, validate_points_txy
+from d4rt.pipeline.longvideo import plan_chunks
+from d4rt.pipeline.maps import DEFAULT_OUTPUTS, check_outputs
+from d4rt.pipeline.scene import DEFAULT_MEMORY_BUDGET, Scene
+from d4rt.pipeline.tracking import validate_points_txy
 from d4rt.types import Reconstruction, Tracks
 
 
@@ -55,13 +45,10 @@ def prepare_model(model, device, autocast):
     return model, bool(autocast)
 
 
-def reconstruct(
+def encode(
     video,
     model=None,
     *,
-    resolution=None,
-    outputs=DEFAULT_OUTPUTS,
-    maps: bool = True,
     device=None,
     reference: int = 0,
     camera_grid: tuple[int, int] = (16, 16),
@@ -75,69 +62,68 @@ def reconstruct(
     progress: bool = True,
     stride: int = 1,
     max_frames: int | None = None,
-) -> Reconstruction:
-    """Reconstruct a video: cameras, maps, and a handle for tracking.
+    memory_budget: int = DEFAULT_MEMORY_BUDGET,
+) -> Scene:
+    """Encode a video once into a :class:`~d4rt.pipeline.scene.Scene` that answers every
+    question: ``scene.query(queries)``, ``scene.cameras()``, ``scene.maps(...)``,
+    ``scene.reconstruct(...)``, ``scene.track(points_txy)``, ``scene.track_all(grid)``.
 
     video: path (video file or folder of frames) or (T,H,W,3) array/tensor, uint8 or float
-    in [0,1]. model: a D4RT (or anything with encode/decode); None loads the embedded
-    default checkpoint. resolution: grid of the maps — None (default) keeps the video's
-    aspect with a long side of twice the model's input size (never above the video's);
-    "original" decodes every original pixel (the paper's high-resolution mode); or (h, w).
-    outputs: the maps to decode, from ("depth", "confidence", "normals", "points")
-    (default: all but normals, what the exports need); ``maps=False`` decodes none (cameras
-    and tracking only, see :func:`track`). device: "auto", "cpu", "cuda",
-    "cuda:N" (None: a given model's own device, else auto); outputs come back as host numpy
-    arrays. autocast: bf16 (None: where the device runs it fast; False: fp32).
-    square_pixels: one focal length for both axes, the geometric mean of the per-axis
-    estimates in pixels (default; it scores better on held-out clips, and most cameras
-    have square pixels); False estimates fx and fy separately. reference: frame whose
-    camera is the world. Videos longer than the model's clip (or than ``chunk_length``)
-    are cut into chunks overlapping by ``overlap`` frames and aligned by Sim(3) on the
-    ``keep_ratio`` most confident overlap points. Peak memory:
-    the output arrays plus one chunk's scene and one decoded batch.
+    in [0,1]; ``stride`` keeps every n-th frame, ``max_frames`` at most that many.
+    model: a D4RT (or anything with encode/decode); None: the embedded default checkpoint.
+    device: "auto", "cpu", "cuda", "cuda:N" (None: a given model's own device, else auto);
+    answers come back as host numpy arrays. autocast: bf16 (None: where the device runs it
+    fast; False: fp32). reference: the frame whose camera is the world.
+    camera_grid: pixels per frame (h, w) the cameras are fitted on; robust_cameras: Huber
+    IRLS pose fits; square_pixels: one focal length for both axes, the geometric mean of
+    the per-axis estimates in pixels (default; False estimates fx and fy separately).
+    Videos longer than the model's clip (or than ``chunk_length``) are cut into chunks
+    overlapping by ``overlap`` frames (default a quarter of a chunk), aligned by Sim(3) on
+    the ``keep_ratio`` most confident overlap points; encoded chunks are kept while they
+    fit ``memory_budget`` bytes (each is encoded once within it). batch_size: queries per
+    decoder batch (None: the model's memory-bounded default); progress: bars on stderr.
     """
     frames = as_video(video, stride=stride, max_frames=max_frames)
-    num_frames, height, width, _ = frames.shape
+    num_frames = frames.shape[0]
     if not (isinstance(reference, (int, np.integer)) and 0 <= reference < num_frames):
         raise ValueError(f"reference must be a frame index in [0, {num_frames - 1}], got {reference!r}")
-    outputs = check_outputs(outputs) if maps else ()
     if batch_size is not None and not (isinstance(batch_size, int) and batch_size >= 1):
         raise ValueError(f"batch_size must be a positive int or None, got {batch_size!r}")
     if not 0 < keep_ratio <= 1:
         raise ValueError(f"keep_ratio must be in (0, 1], got {keep_ratio!r}")
+    if not (isinstance(memory_budget, (int, np.integer)) and memory_budget >= 0):
+        raise ValueError(f"memory_budget must be a number of bytes >= 0, got {memory_budget!r}")
     model, autocast = prepare_model(model, device, autocast)
-    grid = map_grid((height, width), resolution, getattr(model.config, "image_size", None))
-    options = {"batch_size": batch_size, "autocast": autocast, "progress": progress}
-    cameras = {"grid": camera_grid, "robust": robust_cameras, "square_pixels": square_pixels}
     limit, overlap = _chunking(model.config, chunk_length, overlap)
-    if num_frames > limit:
-        return reconstruct_chunked(frames, model, grid=grid, outputs=outputs, reference=reference,
-                                   chunk_length=limit, overlap=overlap, keep_ratio=keep_ratio,
-                                   camera_options=cameras, decode_options=options)
-    scene = encode(model, frames, autocast=autocast)
-    cams = estimate_cameras(model, scene, reference=reference, num_frames=num_frames,
-                            **cameras, **options)
-    arrays = FrameMaps.allocate(num_frames, grid, outputs)
-    total = count_map_queries(num_frames, grid, outputs)
-    announce_maps(num_frames, grid, outputs, total, cams.queries_per_second, progress)
-    with query_bar(total, "maps", progress) as bar:
-        decode_maps(model, scene, arrays, frames=range(num_frames), rows=range(num_frames),
-                    reference=reference, decode_options=options, bar=bar)
-    return Reconstruction(
-        depth=arrays.depth, confidence=arrays.confidence, normals=arrays.normals,
-        points=arrays.points, colors=sample_colors(frames, grid) if outputs else None, intrinsics=cams.intrinsics,
-        world_to_cam=cams.world_to_cam, camera_ok=cams.ok, reference=reference,
-        video_size=(height, width), grid=grid,
-        tracker=SceneTracker(model, scene, reference=reference, decode_options=options,
-                             num_frames=num_frames),
-    )
+    return Scene(frames, model, reference=int(reference), chunks=plan_chunks(num_frames, limit, overlap),
+                 keep_ratio=keep_ratio, memory_budget=int(memory_budget),
+                 camera_options={"grid": camera_grid, "robust": robust_cameras, "square_pixels": square_pixels},
+                 decode_options={"batch_size": batch_size, "autocast": autocast, "progress": progress})
+
+
+def reconstruct(video, model=None, *, resolution=None, outputs=DEFAULT_OUTPUTS, maps: bool = True,
+                **options) -> Reconstruction:
+    """Reconstruct a video: cameras, maps, and a handle for tracking — ``encode(video,
+    model, **options).reconstruct(outputs, resolution)``.
+
+    resolution: grid of the maps — None (default) keeps the video's aspect with a long side
+    of twice the model's input size (never above the video's); "original" decodes every
+    original pixel (the paper's high-resolution mode); or (h, w). outputs: the maps to
+    decode, from ("depth", "confidence", "normals", "points") (default: all but normals,
+    what the exports need); ``maps=False`` decodes none (cameras and tracking only, see
+    :func:`track`). ``options`` are those of :func:`encode` (device, reference, autocast,
+    camera_grid, robust_cameras, square_pixels, chunk_length, overlap, keep_ratio,
+    batch_size, progress, stride, max_frames, memory_budget). Maps stream into
+    preallocated arrays: peak memory is the outputs, the kept encoded chunks and one batch.
+    """
+    outputs = check_outputs(outputs) if maps else ()
+    return encode(video, model, **options).reconstruct(outputs, resolution)
 
 
 def track(video, points_txy, model=None, *, world: bool = True, **options) -> Tracks:
     """3D tracks of points (N,3) given as (t, x, y) continuous pixels of ``video``, without
-    decoding any map: the video is encoded (chunk by chunk when long), its cameras fitted
-    (world tracks are in the reference camera), and only the track queries decoded.
-    ``options`` are those of :func:`reconstruct` (device, reference, chunk_length, ...)."""
-    frames = as_video(video, stride=options.pop("stride", 1), max_frames=options.pop("max_frames", None))
-    validate_points_txy(points_txy, *frames.shape[:3])
-    return reconstruct(frames, model, maps=False, **options).track(points_txy, world=world)
+    decoding any map: ``encode(video, model, **options).track(points_txy)`` (a long video's
+    cameras are fitted to align its chunks; world tracks are in the reference camera)."""
+    scene = encode(video, model, **options)
+    validate_points_txy(points_txy, scene.num_frames, *scene.video_size)
+    return scene.track(points_txy, world=world)

@@ -1,0 +1,198 @@
+"""A video encoded once, answering every question by decoding independent queries (the
+paper's central idea): raw queries, cameras, dense maps, tracks of given points and of
+every pixel. Made by :func:`d4rt.encode`.
+
+Videos longer than the model's clip are cut into overlapping chunks (paper appendix B).
+Each chunk is encoded on first use and kept while the encoded chunks fit the memory
+budget (the least recently used is dropped beyond it and encoded again if asked for
+again), so within the budget every chunk is encoded exactly once however many questions
+are asked. Answers that would cost a decode to give again (cameras, the chunk alignment)
+are computed once and kept.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from d4rt.pipeline import longvideo
+from d4rt.pipeline.cameras import Cameras, estimate_cameras
+from d4rt.pipeline.decoding import decode, encode_frames, query_bar
+from d4rt.pipeline.maps import (
+    DEFAULT_OUTPUTS,
+    FrameMaps,
+    announce_maps,
+    check_outputs,
+    count_map_queries,
+    decode_maps,
+    map_grid,
+    sample_colors,
+)
+from d4rt.pipeline.tracking import SceneTracker, Tracker
+from d4rt.types import DenseTracks, Prediction, Queries, Reconstruction, Tracks
+
+#: bytes of encoded chunks (scene tokens, keys/values, frames) a Scene keeps by default
+DEFAULT_MEMORY_BUDGET = 4 << 30
+
+
+class Scene:
+    """The encoded video (T,H,W,3) ``frames``: ask it anything, each answer decoded from it.
+
+    Made by :func:`d4rt.encode` with validated options: ``reference`` (the frame whose
+    camera is the world), ``chunks`` ([start, stop) frame ranges), ``keep_ratio`` (chunk
+    alignment), ``camera_options`` (grid, robust, square_pixels), ``decode_options``
+    (batch_size, autocast, progress) and ``memory_budget`` (bytes of encoded chunks kept).
+    ``encodes`` counts the chunk encodings so far.
+    """
+
+    def __init__(self, frames: np.ndarray, model, *, reference: int, chunks: list[tuple[int, int]],
+                 keep_ratio: float, camera_options: dict, decode_options: dict, memory_budget: int):
+        self.frames, self.model, self.reference, self.chunks = frames, model, reference, chunks
+        self.keep_ratio, self.camera_options, self.decode_options = keep_ratio, camera_options, decode_options
+        self.memory_budget = memory_budget
+        self.encodes = 0
+        self._encoded: OrderedDict[int, object] = OrderedDict()
+        self._cameras: Cameras | None = None
+        self._alignment: longvideo.Alignment | None = None
+
+    @property
+    def num_frames(self) -> int:
+        return self.frames.shape[0]
+
+    @property
+    def video_size(self) -> tuple[int, int]:
+        """(H, W) of the original video."""
+        return self.frames.shape[1], self.frames.shape[2]
+
+    def chunk(self, k: int):
+        """Chunk k encoded by the model (encoded now unless kept)."""
+        if k in self._encoded:
+            self._encoded.move_to_end(k)
+            return self._encoded[k]
+        a, b = self.chunks[k]
+        encoded = encode_frames(self.model, self.frames[a:b], autocast=self.decode_options["autocast"])
+        self.encodes += 1
+        self._encoded[k] = encoded
+        while len(self._encoded) > 1 and sum(map(_nbytes, self._encoded.values())) > self.memory_budget:
+            self._encoded.popitem(last=False)
+        return encoded
+
+    # ---- questions ---------------------------------------------------------------------
+    def query(self, queries: Queries) -> Prediction:
+        """Decode raw queries (M,) — (u, v) in [0, 1] over the original frame, frame indices
+        t_src, t_tgt, t_cam of the video — into a float32 CPU Prediction. A long video's
+        queries must each fall within one chunk (its frames all in it); their points are
+        returned in the video's scale (the chunk's Sim(3) scale applied)."""
+        if queries.t_src.dim() != 1 or len(queries) == 0:
+            raise ValueError(f"queries must be flat and non-empty (M,), got shape {tuple(queries.shape)}")
+        frames = torch.stack([queries.t_src, queries.t_tgt, queries.t_cam])
+        if frames.min() < 0 or frames.max() >= self.num_frames:
+            raise ValueError(f"query frame indices must lie in [0, {self.num_frames - 1}]")
+        options = {k: self.decode_options[k] for k in ("batch_size", "autocast")}
+        if len(self.chunks) == 1:
+            return decode(self.model, self.chunk(0), queries, progress=False, **options)
+        lo, hi = frames.min(0).values.numpy(), frames.max(0).values.numpy()
+        starts, stops = np.array(self.chunks).T
+        inside = (starts[:, None] <= lo) & (hi < stops[:, None])  # (K, M)
+        if not inside.any(0).all():
+            raise ValueError("each query's t_src, t_tgt and t_cam must lie in one chunk of the video "
+                             f"(chunks {self.chunks})")
+        home = inside.argmax(0)
+        scales = [s for s, _, _ in self.alignment().chained]
+        parts, order = [], []
+        for k in np.unique(home):
+            idx = torch.from_numpy(np.flatnonzero(home == k))
+            local = queries[idx]
+            a = self.chunks[k][0]
+            local = Queries(local.uv, local.t_src - a, local.t_tgt - a, local.t_cam - a)
+            pred = decode(self.model, self.chunk(int(k)), local, progress=False, **options)
+            parts.append(replace(pred, points=pred.points * scales[k], displacement=pred.displacement * scales[k]))
+            order.append(idx)
+        inverse = torch.argsort(torch.cat(order))
+        return Prediction.cat(parts)[inverse]
+
+    def cameras(self) -> Cameras:
+        """Intrinsics and poses of every frame, world = camera ``reference`` (paper §2.1;
+        long videos: per chunk, chained by the chunk alignment). Computed once."""
+        if self._cameras is None:
+            if len(self.chunks) == 1:
+                self._cameras = estimate_cameras(self.model, self.chunk(0), reference=self.reference,
+                                                 num_frames=self.num_frames, **self.camera_options,
+                                                 **self.decode_options)
+            else:
+                self._cameras = self.alignment().cameras
+        return self._cameras
+
+    def alignment(self) -> longvideo.Alignment:
+        """A long video's chunk alignment (each chunk's Sim(3) into the world); computed once."""
+        if self._alignment is None:
+            self._alignment = longvideo.align(self)
+        return self._alignment
+
+    def maps(self, outputs=DEFAULT_OUTPUTS, resolution=None) -> FrameMaps:
+        """Dense maps of every frame on the grid ``resolution`` (None: the video's aspect, a
+        long side of twice the model's input; "original"; or (h, w)), points in the world."""
+        outputs = check_outputs(outputs)
+        grid = self.grid(resolution)
+        arrays = FrameMaps.allocate(self.num_frames, grid, outputs)
+        total = count_map_queries(self.num_frames, grid, outputs)
+        progress = self.decode_options["progress"]
+        announce_maps(self.num_frames, grid, outputs, total, self.cameras().queries_per_second, progress)
+        if len(self.chunks) == 1:
+            with query_bar(total, "maps", progress) as bar:
+                decode_maps(self.model, self.chunk(0), arrays, frames=range(self.num_frames),
+                            rows=range(self.num_frames), reference=self.reference,
+                            decode_options=self.decode_options, bar=bar)
+        else:
+            with query_bar(total, f"maps ({len(self.chunks)} chunks)", progress) as bar:
+                longvideo.decode_chunked_maps(self, arrays, bar)
+        return arrays
+
+    def grid(self, resolution=None) -> tuple[int, int]:
+        """(h, w) of the maps for ``resolution`` (see :meth:`maps`)."""
+        return map_grid(self.video_size, resolution, getattr(self.model.config, "image_size", None))
+
+    def reconstruct(self, outputs=DEFAULT_OUTPUTS, resolution=None) -> Reconstruction:
+        """Cameras and the ``outputs`` maps (none: cameras only) as one Reconstruction."""
+        grid = self.grid(resolution)  # checked before any decoding
+        cams = self.cameras()
+        arrays = self.maps(outputs, grid) if outputs else None
+        maps = {name: getattr(arrays, name, None) for name in ("depth", "confidence", "normals", "points")}
+        return Reconstruction(
+            **maps, colors=sample_colors(self.frames, grid) if outputs else None,
+            intrinsics=cams.intrinsics, world_to_cam=cams.world_to_cam, camera_ok=cams.ok,
+            reference=self.reference, video_size=self.video_size, grid=grid, tracker=self.tracker(),
+        )
+
+    def tracker(self) -> Tracker:
+        """What tracks are decoded with (one scene, or across chunks)."""
+        if len(self.chunks) == 1:
+            return SceneTracker(self.model, self.chunk(0), reference=self.reference,
+                                decode_options=self.decode_options, num_frames=self.num_frames)
+        return longvideo.ChunkedTracker(self)
+
+    def track(self, points_txy, *, world: bool = True) -> Tracks:
+        """3D tracks of points (N,3) given as (t, x, y) continuous pixels of the video."""
+        return self.tracker().track(points_txy, world=world)
+
+    def track_all(self, grid: tuple[int, int] | None = None, **options) -> DenseTracks:
+        """Paper Algorithm 1 on a (T, h, w) grid (default: the map grid); options of
+        :func:`d4rt.pipeline.tracking.track_all_pixels`."""
+        return self.tracker().track_all(self.grid() if grid is None else grid, **options)
+
+
+def _nbytes(encoded) -> int:
+    """Bytes of the tensors an encoded chunk holds (scene tokens, keys/values, frames)."""
+    def size(value) -> int:
+        if isinstance(value, torch.Tensor):
+            return value.numel() * value.element_size()
+        if isinstance(value, (list, tuple)):
+            return sum(map(size, value))
+        if isinstance(value, dict):
+            return sum(map(size, value.values()))
+        return 0
+
+    return size(list(getattr(encoded, "__dict__", {}).values()))
