@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -9,7 +12,9 @@ import numpy as np
 import pytest
 import torch
 
+import d4rt
 import d4rt.geometry as g
+from d4rt import _core
 
 # ----------------------------------------------------------------------------- references
 
@@ -434,6 +439,39 @@ def test_rust_releases_the_gil():
     assert g.get_num_threads() == before
     # Holding the GIL would stall this loop for a whole fit (>= `alone`).
     assert len(gaps) > 100 and max(gaps) < 0.6 * alone, (max(gaps), alone)
+
+
+def test_thread_setters_share_one_bound():
+    """4 x the CPUs for the Rust pool (also called directly) and d4rt.set_num_threads; a
+    refused count changes neither torch nor the pool."""
+    bound = g.max_threads()
+    assert bound == 4 * (bound // 4) >= 4
+    before, torch_before = g.get_num_threads(), torch.get_num_threads()
+    message = rf"n must be <= {bound} \(4 × the {bound // 4} CPUs of this machine\), got "
+    for setter in (g.set_num_threads, _core.set_num_threads, d4rt.set_num_threads):
+        with pytest.raises(ValueError, match=message + str(bound + 1)):
+            setter(bound + 1)
+    with pytest.raises(ValueError, match=message + "100000$"):
+        g.set_num_threads(100000)
+    assert (g.get_num_threads(), torch.get_num_threads()) == (before, torch_before)
+    try:
+        d4rt.set_num_threads(bound)
+        assert (g.get_num_threads(), torch.get_num_threads()) == (bound, bound)
+        _core.set_num_threads(bound)
+    finally:
+        g.set_num_threads(before)
+        torch.set_num_threads(torch_before)
+
+
+def test_huge_thread_count_is_an_error_not_a_crash():
+    """d4rt.set_num_threads(100000) used to segfault inside torch (run in a subprocess so
+    that a regression cannot take the test session down)."""
+    code = "import d4rt; d4rt.set_num_threads(100000)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=os.environ, timeout=120)
+    assert done.returncode == 1, (done.returncode, done.stderr[-2000:])
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("ValueError: n must be <= ") and last.endswith("got 100000"), last
 
 
 def test_grid_sample_earliest_binding():

@@ -10,7 +10,8 @@ an error: it comes back flagged with ``ok=False`` and finite values.
 
 Conventions (``/work/shared/DESIGN.md``): Sim(3) is ``x -> s R x + t``; u, v in [0, 1]
 with pixel (x, y) centred at ((x+0.5)/W, (y+0.5)/H); normalised focal
-``u = f_x x/z + 0.5``. Rust threads: :func:`set_num_threads` (default: all cores).
+``u = f_x x/z + 0.5``. Rust threads: :func:`set_num_threads` (default: all cores; at most
+:func:`max_threads`).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ __all__ = [
     "get_num_threads",
     "invert_rigid",
     "matrix_to_sim3",
+    "max_threads",
     "set_num_threads",
     "sim3_to_matrix",
     "umeyama",
@@ -143,7 +145,8 @@ class _Out:
         return a
 
 
-def _positive_int(x: Any, name: str, minimum: int = 1, maximum: int = 2**62) -> int:
+def _positive_int(x: Any, name: str, minimum: int = 1, maximum: int = 2**62,
+                  why: str = "") -> int:
     if isinstance(x, bool):
         raise TypeError(f"{name} must be an int, got bool")
     try:
@@ -153,7 +156,7 @@ def _positive_int(x: Any, name: str, minimum: int = 1, maximum: int = 2**62) -> 
     if v < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {v}")
     if v > maximum:
-        raise ValueError(f"{name} must be <= {maximum}, got {v}")
+        raise ValueError(f"{name} must be <= {maximum}{why}, got {v}")
     return v
 
 
@@ -490,10 +493,18 @@ def matrix_to_sim3(matrix: Array, atol: float = 1e-5) -> Sim3:
 # ----------------------------------------------------------------------------- threads
 
 
+def max_threads() -> int:
+    """The largest thread count any setter accepts (this one, ``d4rt.set_num_threads``, the
+    Rust pool itself): 4 × the CPUs this process may use."""
+    return _core.max_threads()
+
+
 def set_num_threads(n: int) -> None:
-    """Use ``1 <= n <= 1024`` threads in the Rust core (``d4rt.set_num_threads`` also sets
-    torch)."""
-    _core.set_num_threads(_positive_int(n, "n", maximum=1024))
+    """Use ``1 <= n <= max_threads()`` threads in the Rust core (``d4rt.set_num_threads``
+    also sets torch). Above the bound: ValueError, and the pool is left as it was."""
+    bound = max_threads()  # the same message as the Rust pool's, also for huge ints
+    why = f" (4 × the {bound // 4} CPUs of this machine)"
+    _core.set_num_threads(_positive_int(n, "n", maximum=bound, why=why))
 
 
 def get_num_threads() -> int:

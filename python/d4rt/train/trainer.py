@@ -18,6 +18,7 @@ import torch
 import torch.distributed as dist
 from tqdm.auto import tqdm
 
+from d4rt.threads import set_num_threads
 from d4rt.train.config import TrainConfig
 from d4rt.train.data import TrainStream, ValidationSet
 from d4rt.train.losses import d4rt_loss
@@ -106,7 +107,7 @@ class Trainer:
         else:
             self.device = torch.device("cpu")
         if config.threads:
-            torch.set_num_threads(config.threads)
+            set_num_threads(config.threads)
         torch.manual_seed(config.seed)
         self.out = Path(config.out)
         self.out.mkdir(parents=True, exist_ok=True)

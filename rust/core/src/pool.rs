@@ -5,8 +5,17 @@ use std::sync::{Arc, RwLock};
 
 static POOL: RwLock<Option<Arc<ThreadPool>>> = RwLock::new(None);
 
-fn default_threads() -> usize {
+/// The CPUs this process may use.
+fn cpus() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Threads per CPU beyond which every thread-count setter refuses (Rust and Python).
+const MAX_THREADS_PER_CPU: usize = 4;
+
+/// The largest thread count any setter accepts: 4 × the CPUs this process may use.
+pub fn max_threads() -> usize {
+    MAX_THREADS_PER_CPU * cpus()
 }
 
 fn build(n: usize) -> Result<Arc<ThreadPool>, String> {
@@ -25,7 +34,7 @@ fn current() -> Arc<ThreadPool> {
     let mut slot = POOL.write().unwrap_or_else(|e| e.into_inner());
     if slot.is_none() {
         // A pool of the default size; if even that fails, fall back to one thread.
-        let pool = build(default_threads())
+        let pool = build(cpus())
             .or_else(|_| build(1))
             .expect("cannot start any rayon thread");
         *slot = Some(pool);
@@ -33,12 +42,20 @@ fn current() -> Arc<ThreadPool> {
     slot.as_ref().cloned().expect("pool was just set")
 }
 
-/// Use `n >= 1` threads for all later parallel work (the pool is rebuilt).
+/// Use `1 <= n <= max_threads()` threads for all later parallel work (the pool is
+/// rebuilt); otherwise a one-line error and the pool is left as it was.
 pub fn set_num_threads(n: usize) -> Result<(), String> {
     if n == 0 {
         return Err("n must be >= 1".into());
     }
-    let pool = build(n)?;
+    if n > max_threads() {
+        return Err(format!(
+            "n must be <= {} ({MAX_THREADS_PER_CPU} × the {} CPUs of this machine), got {n}",
+            max_threads(),
+            cpus()
+        ));
+    }
+    let pool = build(n).map_err(|e| format!("n: cannot start {n} threads: {e}"))?;
     *POOL.write().unwrap_or_else(|e| e.into_inner()) = Some(pool);
     Ok(())
 }

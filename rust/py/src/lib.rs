@@ -337,11 +337,17 @@ fn apply_sim3_to_poses<'py>(
     )
 }
 
-/// Use `n >= 1` threads in the Rust core.
+/// Use `1 <= n <= max_threads()` threads in the Rust core (else ValueError, pool unchanged).
 #[pyfunction]
 fn set_num_threads(py: Python<'_>, n: usize) -> PyResult<()> {
     py.detach(|| pool::set_num_threads(n))
-        .map_err(|e| PyValueError::new_err(format!("n: {e}")))
+        .map_err(PyValueError::new_err)
+}
+
+/// The largest thread count any setter accepts: 4 × the CPUs this process may use.
+#[pyfunction]
+fn max_threads() -> usize {
+    pool::max_threads()
 }
 
 /// Threads of the Rust core.
@@ -472,6 +478,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(apply_sim3_to_poses, m)?)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(max_threads, m)?)?;
     m.add_class::<OccupancyGrid>()?;
     Ok(())
 }
