@@ -139,6 +139,57 @@ def test_umeyama_robust_resists_outliers():
     np.testing.assert_allclose(zero.rotation, plain.rotation, atol=1e-12)
 
 
+MAGNITUDES = [1e-150, 1e-50, 1.0, 1e20, 1e35, 1e60, 1e150]
+
+
+def rotation_angle(a, b):
+    """Angle (rad) of a @ b.T, accurate near 0: |a - b|_F = 2 sqrt(2) sin(angle / 2)."""
+    return 2 * np.arcsin(min(1.0, np.linalg.norm(a - b) / (2 * np.sqrt(2))))
+
+
+@pytest.mark.parametrize("magnitude", MAGNITUDES)
+def test_umeyama_is_exact_at_extreme_magnitudes(magnitude):
+    """Exact data, s = 2: exact to 1e-12 relative at any magnitude (the covariance is formed
+    from normalised point sets; before, 1e20-1e35 and 1e150 gave ok=False, 1e60 garbage)."""
+    rng = np.random.default_rng(20)
+    r = random_rotations(rng, 1)[0]
+    src = magnitude * rng.standard_normal((20, 3))
+    t = magnitude * rng.standard_normal(3)
+    dst = 2.0 * src @ r.T + t
+    for fit in (g.umeyama(src, dst), g.umeyama_robust(src, dst)):
+        assert bool(fit.ok)
+        assert abs(float(fit.scale) / 2 - 1) <= 1e-12
+        assert rotation_angle(fit.rotation, r) <= 1e-12
+        assert np.abs(fit.translation - t).max() <= 1e-12 * magnitude
+        assert float(fit.rms) <= 1e-12 * magnitude
+
+
+@pytest.mark.parametrize("magnitude", [1e-150, 1e-50, 1e35, 1e150])
+def test_umeyama_at_extreme_magnitudes_matches_numpy_on_unit_data(magnitude):
+    """Noisy weighted problems scaled by `magnitude` give the numpy reference's fit of the
+    unscaled problem (translation and rms scaled back)."""
+    src, dst, _ = random_problems(21, 8, 30, noise=0.05)
+    w = np.random.default_rng(22).uniform(0.1, 2.0, (8, 30))
+    s, r, t, rms = ref_umeyama(src, dst, w)
+    for fit in (g.umeyama(magnitude * src, magnitude * dst, w),
+                g.umeyama_robust(magnitude * src, magnitude * dst, w, max_iters=0)):
+        assert fit.ok.all()
+        np.testing.assert_allclose(fit.scale, s, rtol=1e-12)
+        np.testing.assert_allclose(fit.rotation, r, atol=1e-12)
+        np.testing.assert_allclose(fit.translation / magnitude, t, rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(fit.rms / magnitude, rms, rtol=1e-10)
+
+
+@pytest.mark.parametrize("magnitude", [1e-30, 1e30])
+def test_umeyama_f32_at_extreme_magnitudes(magnitude):
+    src, dst, (s, r, t) = random_problems(23, 10, 20)
+    fit = g.umeyama((magnitude * src).astype(np.float32), (magnitude * dst).astype(np.float32))
+    assert fit.ok.all()
+    np.testing.assert_allclose(fit.scale, s, rtol=1e-5)
+    np.testing.assert_allclose(fit.rotation, r, atol=1e-5)
+    np.testing.assert_allclose(fit.translation / np.float32(magnitude), t, atol=1e-4)
+
+
 # ----------------------------------------------------------------------------- kinds
 
 

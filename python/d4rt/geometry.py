@@ -205,9 +205,11 @@ def umeyama(src: Array, dst: Array, weights: Array | None = None,
     """Least-squares Sim(3) (or SE(3) if ``with_scale=False``) with ``dst ≈ s R src + t``.
 
     src, dst: (B, N, 3) or (N, 3); weights: (B, N) / (N,) non-negative, or None (all 1).
-    Weighted centroids and covariance share the normalised weights; reflections are
-    fixed on the smallest singular value. Degenerate problems (zero total weight,
-    coincident points, collinear points or N < 3) get ``ok=False`` and the identity.
+    Weighted centroids and covariance share the normalised weights; each point set is
+    normalised by its centroid and RMS radius before the rotation is solved, so fits are
+    exact at any magnitude (1e-150 … 1e150 tested); reflections are fixed on the smallest
+    singular value. Degenerate problems (zero total weight, coincident points, collinear
+    points or N < 3) get ``ok=False`` and the identity.
     """
     s, d, w, b, n = _fit_inputs(src, dst, weights)
     raw = _core.umeyama_fit(s, d, w, b, n, _flag(with_scale, "with_scale"))

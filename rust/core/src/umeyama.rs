@@ -2,10 +2,13 @@
 //!
 //! Per problem: weighted centroids and covariance with the same normalised weights, all
 //! accumulated in f64 in fixed-size chunks summed in order (results do not depend on the
-//! thread count); `Σ = U D Vᵀ`, `R = U S Vᵀ` with `S = diag(1, 1, sign(det U·det V))`
-//! (reflection fix on the smallest singular value, computed as in [`crate::rot3`]),
-//! `s = tr(D S) / σ²_src`,
-//! `t = μ_dst − s R μ_src`.
+//! thread count). Each point set is normalised by its centroid and RMS radius before the
+//! rotation is solved: `Σ = cov(dst, src) / (σ_dst σ_src) = U D Vᵀ`, `R = U S Vᵀ` with
+//! `S = diag(1, 1, sign(det U·det V))` (reflection fix on the smallest singular value,
+//! computed as in [`crate::rot3`]), `s = tr(D S) σ_dst / σ_src`, `t = μ_dst − s R μ_src`.
+//! Moments too large or too small for f64 products (coordinates beyond ~1e±90) are
+//! recomputed on a copy of the problem rescaled by powers of two (exact), so the fit is
+//! exact at any magnitude of the input.
 //!
 //! A problem is *degenerate* (`ok = false`, identity transform returned) when its weights
 //! sum to zero, when the weighted source or destination points coincide, or when the
@@ -23,6 +26,9 @@ use rayon::prelude::*;
 const CHUNK: usize = 8192;
 /// Problems with at least this many points are parallelised inside the problem.
 const INNER_PARALLEL_MIN_N: usize = 4 * CHUNK;
+/// Second moments within `[1 / WIDE, WIDE]` and first points within `√WIDE` leave every
+/// later product far from f64 overflow and underflow; others are fitted rescaled.
+const WIDE: f64 = 1e180;
 
 /// One fitted transform with its status and weighted RMS residual.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -113,11 +119,11 @@ impl<T: Real, W: Real> Problem<'_, T, W> {
         a
     }
 
-    /// `Σ wᵢ |dstᵢ − f(srcᵢ)|²` over `lo..hi` (unit weights when `unit`).
-    fn sq_residual(&self, f: &Sim3, unit: bool, lo: usize, hi: usize) -> f64 {
-        match (unit, self.weights) {
-            (false, Some(w)) => self.sq_residual_with(f, lo, hi, |i| w[i].to_f64()),
-            _ => self.sq_residual_with(f, lo, hi, |_| 1.0),
+    /// `Σ wᵢ |dstᵢ − f(srcᵢ)|²` over `lo..hi`.
+    fn sq_residual(&self, f: &Sim3, lo: usize, hi: usize) -> f64 {
+        match self.weights {
+            Some(w) => self.sq_residual_with(f, lo, hi, |i| w[i].to_f64()),
+            None => self.sq_residual_with(f, lo, hi, |_| 1.0),
         }
     }
 
@@ -164,6 +170,16 @@ where
     }
 }
 
+impl Sums {
+    /// Whether the moments (shifted by the first points `x0`, `y0`) are all finite and far
+    /// enough from overflow and underflow for [`solve`] to be exact.
+    fn in_range(&self, x0: &[f64; 3], y0: &[f64; 3]) -> bool {
+        let moderate = |m: f64| (1.0 / WIDE..=WIDE).contains(&m);
+        let near = |p: &[f64; 3]| p.iter().all(|c| c.abs() <= WIDE.sqrt());
+        self.w.is_finite() && moderate(self.sxx) && moderate(self.syy) && near(x0) && near(y0)
+    }
+}
+
 fn add_sums(mut a: Sums, b: Sums) -> Sums {
     a.w += b.w;
     for r in 0..3 {
@@ -179,8 +195,92 @@ fn add_sums(mut a: Sums, b: Sums) -> Sums {
     a
 }
 
-fn all_finite(v: &[f64; 3]) -> bool {
-    v.iter().all(|x| x.is_finite())
+/// Powers of two `kx`, `ky` such that the problem's points are `src·kx`, `dst·ky` (and its
+/// weights the caller's times a power of two, which changes nothing).
+#[derive(Clone, Copy)]
+struct Units {
+    kx: f64,
+    ky: f64,
+}
+
+impl Units {
+    const ONE: Units = Units { kx: 1.0, ky: 1.0 };
+
+    /// `f` (problem's units) in the caller's units.
+    fn to_caller(self, f: &Sim3) -> Sim3 {
+        Sim3 {
+            scale: f.scale * self.kx / self.ky,
+            rotation: f.rotation,
+            translation: f.translation / self.ky,
+        }
+    }
+}
+
+/// The power of two `2⁻ᵉ` that brings `max |v|` into `[1, 2)` (1 if all are zero), or
+/// `None` if a value is not finite.
+fn normalising_power<T: Real>(v: &[T]) -> Option<f64> {
+    let mut max: f64 = 0.0;
+    for x in v {
+        let x = x.to_f64().abs();
+        if !x.is_finite() {
+            return None;
+        }
+        max = max.max(x);
+    }
+    if max == 0.0 {
+        return Some(1.0);
+    }
+    // The binary exponent of `max`, kept where `2⁻ᵉ` is a normal f64.
+    let e = (((max.to_bits() >> 52) & 0x7ff) as i64 - 1023).clamp(-1022, 1022);
+    Some(f64::from_bits(((1023 - e) as u64) << 52))
+}
+
+/// A copy of a problem with each point set and the weights scaled by powers of two so that
+/// their largest magnitudes lie in `[1, 2)`: every moment is then far from overflow and
+/// underflow, and the scaling is exact.
+struct Rescaled {
+    src: Vec<f64>,
+    dst: Vec<f64>,
+    weights: Option<Vec<f64>>,
+    units: Units,
+}
+
+impl Rescaled {
+    /// The rescaled copy of `p`, or the error of its first invalid argument (non-finite or
+    /// negative weights, non-finite src, non-finite dst).
+    fn new<T: Real, W: Real>(p: &Problem<'_, T, W>, index: usize) -> Result<Self, GeomError> {
+        let bad = |what: &str| format!("{what} values in batch element {index}");
+        let weights = match p.weights {
+            None => None,
+            Some(w) => {
+                let kw = normalising_power(w)
+                    .ok_or_else(|| GeomError::non_finite("weights", bad("non-finite")))?;
+                if w.iter().any(|x| x.to_f64() < 0.0) {
+                    return Err(GeomError::value("weights", bad("negative")));
+                }
+                Some(w.iter().map(|x| x.to_f64() * kw).collect())
+            }
+        };
+        let kx = normalising_power(p.src)
+            .ok_or_else(|| GeomError::non_finite("src", bad("non-finite")))?;
+        let ky = normalising_power(p.dst)
+            .ok_or_else(|| GeomError::non_finite("dst", bad("non-finite")))?;
+        let scaled = |v: &[T], k: f64| v.iter().map(|x| x.to_f64() * k).collect();
+        Ok(Rescaled {
+            src: scaled(p.src, kx),
+            dst: scaled(p.dst, ky),
+            weights,
+            units: Units { kx, ky },
+        })
+    }
+
+    fn problem(&self) -> Problem<'_, f64, f64> {
+        Problem {
+            src: &self.src,
+            dst: &self.dst,
+            weights: self.weights.as_deref(),
+        }
+    }
 }
 
 /// Fit one problem. `index` only labels errors (the batch element).
@@ -190,56 +290,96 @@ pub fn fit_one<T: Real, W: Real>(
     parallel: bool,
     index: usize,
 ) -> Result<Fit, GeomError> {
-    let n = p.n();
+    let degenerate = || Fit {
+        sim3: Sim3::identity(),
+        ok: false,
+        rms: rms_of(p, &Sim3::identity()),
+    };
     let (x0, y0) = p.xy(0);
-    let s = chunked(n, parallel, |lo, hi| p.sums(&x0, &y0, lo, hi), add_sums);
-    let bad = |_: &str, what: &str| format!("{what} values in batch element {index}");
-    if !s.w.is_finite() {
-        return Err(GeomError::non_finite(
-            "weights",
-            bad("weights", "non-finite"),
-        ));
-    }
-    if s.negative_weight {
-        return Err(GeomError::value("weights", bad("weights", "negative")));
-    }
-    if !(all_finite(&s.sx) && all_finite(&x0) && s.sxx.is_finite()) {
-        return Err(GeomError::non_finite("src", bad("src", "non-finite")));
-    }
-    if !(all_finite(&s.sy) && all_finite(&y0) && s.syy.is_finite()) {
-        return Err(GeomError::non_finite("dst", bad("dst", "non-finite")));
-    }
-    let residual = |f: &Sim3, unit: bool| {
-        chunked(
-            n,
-            parallel,
-            |lo, hi| p.sq_residual(f, unit, lo, hi),
-            |a, b| a + b,
-        )
-    };
-    let unit = s.w <= 0.0;
-    let solved = if unit {
-        None
-    } else {
-        solve(&s, &x0, &y0, with_scale, T::EPS, n)
-    };
-    let (sim3, ok, closed) = match solved {
-        Some((f, msr)) => (f, true, msr),
-        None => (Sim3::identity(), false, None),
-    };
-    let rms = match closed {
-        Some(msr) => msr.sqrt(),
-        None => {
-            let denom = if unit { n as f64 } else { s.w };
-            (residual(&sim3, unit).max(0.0) / denom).sqrt()
+    let s = chunked(p.n(), parallel, |lo, hi| p.sums(&x0, &y0, lo, hi), add_sums);
+    if s.in_range(&x0, &y0) {
+        if s.negative_weight {
+            return Err(GeomError::value(
+                "weights",
+                format!("negative values in batch element {index}"),
+            ));
         }
-    };
-    Ok(Fit { sim3, ok, rms })
+        match fit_from_sums(p, &s, with_scale, parallel, T::EPS, Units::ONE) {
+            None => return Ok(degenerate()),
+            Some(fit) if fit.rms.is_finite() => return Ok(fit),
+            Some(_) => {} // a far point of tiny weight overflowed the residual pass
+        }
+    }
+    // Extreme magnitudes, degenerate or invalid input: refit the rescaled copy (which
+    // validates the values).
+    let copy = Rescaled::new(p, index)?;
+    let q = copy.problem();
+    let (x0, y0) = q.xy(0);
+    let s = chunked(q.n(), parallel, |lo, hi| q.sums(&x0, &y0, lo, hi), add_sums);
+    Ok(fit_from_sums(&q, &s, with_scale, parallel, T::EPS, copy.units).unwrap_or_else(degenerate))
 }
 
-/// The closed-form solution from the shifted sums, or `None` if degenerate, with the
-/// weighted mean squared residual `σ²_dst − 2 s tr(Rᵀ Σ) + s² σ²_src` when it is large
-/// enough (> 1e-8 σ²_dst) for that difference to be accurate; else the caller measures it.
+/// The fit of `p` (points in `units`) from its sums, in the caller's units; `None` if the
+/// problem is degenerate.
+fn fit_from_sums<T: Real, W: Real>(
+    p: &Problem<'_, T, W>,
+    s: &Sums,
+    with_scale: bool,
+    parallel: bool,
+    eps: f64,
+    units: Units,
+) -> Option<Fit> {
+    if !(s.w > 0.0) {
+        return None;
+    }
+    let (x0, y0) = p.xy(0);
+    let (f, msr) = solve(s, &x0, &y0, with_scale, eps, p.n())?;
+    let sim3 = units.to_caller(&f);
+    if !sim3.is_finite() {
+        return None;
+    }
+    let msr = msr.unwrap_or_else(|| {
+        let sq = chunked(
+            p.n(),
+            parallel,
+            |lo, hi| p.sq_residual(&f, lo, hi),
+            |a, b| a + b,
+        );
+        sq.max(0.0) / s.w
+    });
+    Some(Fit {
+        sim3,
+        ok: true,
+        rms: msr.sqrt() / units.ky,
+    })
+}
+
+/// `sqrt(Σ wᵢ |dstᵢ − f(srcᵢ)|² / Σ wᵢ)` (unit weights if they sum to zero), computed
+/// relative to the largest residual component so that no square overflows or underflows.
+fn rms_of<T: Real, W: Real>(p: &Problem<'_, T, W>, f: &Sim3) -> f64 {
+    let n = p.n();
+    let residual = |i: usize| {
+        let (x, y) = p.xy(i);
+        Vector3::from(y) - f.apply(&Vector3::from(x))
+    };
+    let largest = (0..n).fold(0.0, |m: f64, i| m.max(residual(i).amax()));
+    if largest == 0.0 {
+        return 0.0;
+    }
+    let total: f64 = (0..n).map(|i| p.weight(i)).sum();
+    let unit = !(total > 0.0);
+    let weight = |i: usize| if unit { 1.0 } else { p.weight(i) };
+    let sq: f64 = (0..n)
+        .map(|i| weight(i) * (residual(i) / largest).norm_squared())
+        .sum();
+    largest * (sq / if unit { n as f64 } else { total }).sqrt()
+}
+
+/// The closed-form solution from the shifted sums (the caller checks that it is finite),
+/// or `None` if degenerate, with the weighted mean squared residual
+/// `σ²_dst − 2 s tr(Rᵀ Σ) σ_dst σ_src + s² σ²_src` (Σ the normalised covariance) when it is
+/// large enough (> 1e-8 σ²_dst) for that difference to be accurate; else the caller
+/// measures it.
 fn solve(
     s: &Sums,
     x0: &[f64; 3],
@@ -252,7 +392,7 @@ fn solve(
         return None;
     }
     let w = s.w;
-    // Centroids relative to the shift, then centred (co)variances.
+    // Centroids relative to the shift, then centred (co)variances and RMS radii.
     let (dx, dy) = (Vector3::from(s.sx) / w, Vector3::from(s.sy) / w);
     let vx = s.sxx / w - dx.norm_squared();
     let vy = s.syy / w - dy.norm_squared();
@@ -263,27 +403,30 @@ fn solve(
     if coincident(vx, &mx) || coincident(vy, &my) {
         return None;
     }
-    let cov = Matrix3::from_fn(|r, c| s.sxy[r][c] / w - dy[r] * dx[c]);
+    let (rx, ry) = (vx.sqrt(), vy.sqrt());
+    // The covariance of the normalised point sets ((p − μ) / RMS radius): entries in [-1, 1].
+    let norm = 1.0 / (ry * rx);
+    let cov = Matrix3::from_fn(|r, c| (s.sxy[r][c] / w - dy[r] * dx[c]) * norm);
     if !cov.iter().all(|x| x.is_finite()) {
         return None;
     }
     let sol = procrustes(&cov)?;
     // Rank < 2: rounding of coordinates far from the centroid bounds the noise floor.
-    let rel = 1.0 + (mx.norm() / vx.sqrt()).max(my.norm() / vy.sqrt());
+    let rel = 1.0 + (mx.norm() / rx).max(my.norm() / ry);
     if !(sol.sigma[1] > tol * rel * sol.sigma[0]) {
         return None;
     }
     let rotation = sol.rotation;
-    let scale = if with_scale { sol.trace / vx } else { 1.0 };
+    let scale = if with_scale { sol.trace * ry / rx } else { 1.0 };
     let translation = my - rotation * mx * scale;
     let sim3 = Sim3 {
         scale,
         rotation,
         translation,
     };
-    let msr = vy - 2.0 * scale * sol.trace + scale * scale * vx;
+    let msr = vy - 2.0 * scale * sol.trace * rx * ry + scale * scale * vx;
     let msr = (msr > 1e-8 * vy).then_some(msr);
-    sim3.is_finite().then_some((sim3, msr))
+    Some((sim3, msr))
 }
 
 /// Validate the flat shapes of a batch: src/dst (b, n, 3), weights (b, n).
@@ -427,17 +570,7 @@ fn robust_one<T: Real, W: Real>(
     let mut resid = vec![0.0f64; n];
     let mut combined = vec![0.0f64; n];
     for _ in 0..max_iters {
-        let a = fit.sim3.rotation * fit.sim3.scale;
-        let t = fit.sim3.translation;
-        let residual = |(i, r): (usize, &mut f64)| {
-            let (x, y) = p.xy(i);
-            *r = (Vector3::from(y) - (a * Vector3::from(x) + t)).norm();
-        };
-        if parallel {
-            resid.par_iter_mut().enumerate().for_each(residual);
-        } else {
-            resid.iter_mut().enumerate().for_each(residual);
-        }
+        residual_norms(p, &fit.sim3, parallel, &mut resid);
         let d = match delta {
             Some(d) => d,
             None => 1.5 * median_positive_weight(p, &resid),
@@ -463,17 +596,31 @@ fn robust_one<T: Real, W: Real>(
             break;
         }
     }
-    let sq = chunked(
-        n,
-        parallel,
-        |lo, hi| p.sq_residual(&fit.sim3, false, lo, hi),
-        |a, b| a + b,
-    );
-    let w: f64 = p
-        .weights
-        .map_or(n as f64, |w| w.iter().map(|x| x.to_f64()).sum());
-    fit.rms = (sq / w).sqrt();
+    fit.rms = rms_of(p, &fit.sim3);
     Ok(fit)
+}
+
+/// `out[i] = |dstᵢ − f(srcᵢ)|`, computed relative to the largest component (no overflow
+/// or underflow of the squares at any magnitude).
+fn residual_norms<T: Real, W: Real>(
+    p: &Problem<'_, T, W>,
+    f: &Sim3,
+    parallel: bool,
+    out: &mut [f64],
+) {
+    let a = f.rotation * f.scale;
+    let t = f.translation;
+    let norm = |(i, r): (usize, &mut f64)| {
+        let (x, y) = p.xy(i);
+        let e = Vector3::from(y) - (a * Vector3::from(x) + t);
+        let m = e.amax();
+        *r = if m > 0.0 { m * (e / m).norm() } else { 0.0 };
+    };
+    if parallel {
+        out.par_iter_mut().enumerate().for_each(norm);
+    } else {
+        out.iter_mut().enumerate().for_each(norm);
+    }
 }
 
 /// Median of `resid` over the points with positive weight (there is at least one).

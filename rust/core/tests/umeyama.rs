@@ -303,3 +303,70 @@ fn robust_fit_ignores_outliers() {
         assert_sim3_close(&f.sim3, want, 1e-9);
     }
 }
+
+/// Angle (rad) of `a·bᵀ`, accurate near 0: `|a − b|_F = 2√2 sin(angle / 2)`.
+fn rotation_angle(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+    2.0 * ((a - b).norm() / 8f64.sqrt()).min(1.0).asin()
+}
+
+#[test]
+fn exact_at_extreme_magnitudes() {
+    let mut rng = Rng::new(10);
+    let huber = Huber {
+        delta: None,
+        max_iters: 20,
+    };
+    for magnitude in [1e-150, 1e-50, 1.0, 1e20, 1e35, 1e60, 1e150] {
+        let mut f = rng.sim3();
+        f.scale = 2.0;
+        f.translation *= magnitude;
+        let pts: Vec<Vector3<f64>> = (0..20).map(|_| rng.vec3(magnitude)).collect();
+        let (src, dst) = (
+            flat(&pts),
+            flat(&pts.iter().map(|p| f.apply(p)).collect::<Vec<_>>()),
+        );
+        let plain = umeyama(&src, &dst, NONE, 1, 20, true).unwrap()[0];
+        let robust = umeyama_robust(&src, &dst, NONE, 1, 20, true, huber).unwrap()[0];
+        for fit in [plain, robust] {
+            assert!(fit.ok, "{magnitude:e}");
+            assert!(
+                (fit.sim3.scale / 2.0 - 1.0).abs() <= 1e-12,
+                "{magnitude:e}: {fit:?}"
+            );
+            assert!(
+                rotation_angle(&fit.sim3.rotation, &f.rotation) <= 1e-12,
+                "{magnitude:e}"
+            );
+            let terr = (fit.sim3.translation - f.translation).abs().max();
+            assert!(terr <= 1e-12 * magnitude, "{magnitude:e}: {terr:e}");
+            assert!(fit.rms <= 1e-12 * magnitude, "{magnitude:e}: {fit:?}");
+        }
+    }
+}
+
+#[test]
+fn f32_exact_at_extreme_magnitudes() {
+    let mut rng = Rng::new(11);
+    for magnitude in [1e-30, 1e30] {
+        let mut f = rng.sim3();
+        f.translation *= magnitude;
+        let pts: Vec<Vector3<f64>> = (0..20).map(|_| rng.vec3(magnitude)).collect();
+        let to32 = |p: &[Vector3<f64>]| flat(p).iter().map(|&x| x as f32).collect::<Vec<_>>();
+        let (src, dst) = (
+            to32(&pts),
+            to32(&pts.iter().map(|p| f.apply(p)).collect::<Vec<_>>()),
+        );
+        let fit = umeyama(&src, &dst, None::<&[f32]>, 1, 20, true).unwrap()[0];
+        assert!(fit.ok, "{magnitude:e}");
+        assert!(
+            (fit.sim3.scale / f.scale - 1.0).abs() <= 1e-5,
+            "{magnitude:e}"
+        );
+        assert!(
+            rotation_angle(&fit.sim3.rotation, &f.rotation) <= 1e-5,
+            "{magnitude:e}"
+        );
+        let terr = (fit.sim3.translation - f.translation).abs().max();
+        assert!(terr <= 1e-5 * magnitude, "{magnitude:e}: {terr:e}");
+    }
+}
