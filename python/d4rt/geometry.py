@@ -417,7 +417,8 @@ def _grouped(scale, rotation, translation, data, name: str, tail: tuple[int, ...
 def apply_sim3(scale: Array, rotation: Array, translation: Array, points: Array) -> Array:
     """``s R p + t`` for points (..., 3) and one transform (scale () or (1,), R (3, 3),
     t (3,)), or transform k applied to ``points[k]`` for K transforms and points
-    (K, ..., 3). Same shape, kind and dtype as ``points``."""
+    (K, ..., 3). Same shape, kind and dtype as ``points``; non-finite points are a
+    ValueError naming the first one (its index in the flattened (-1, 3) points)."""
     s, r, t, x = _grouped(scale, rotation, translation, points, "points", (3,))
     return _Out(points, x.dtype)(_core.apply_sim3(s, r, t, x))
 
@@ -457,12 +458,10 @@ def align_chunks(points_a: Array, points_b: Array, conf_a: Array, conf_b: Array,
 
 
 def sim3_to_matrix(scale: Array, rotation: Array, translation: Array) -> Array:
-    """4×4 matrices ``[[s R, t], [0, 1]]``: (4, 4) for one transform, (K, 4, 4) for K."""
+    """4×4 matrices ``[[s R, t], [0, 1]]``: (4, 4) for one transform, (K, 4, 4) for K.
+    Non-finite values and scales <= 0 are a ValueError, as in :func:`chain_sim3`."""
     s, r, t, single = _sim3_inputs(scale, rotation, translation)
-    m = np.zeros((s.shape[0], 4, 4), dtype=s.dtype)
-    m[:, :3, :3] = s[:, None, None] * r
-    m[:, :3, 3] = t
-    m[:, 3, 3] = 1
+    m = _core.sim3_to_matrix(s, r, t)
     return _Out(scale, s.dtype)(m[0] if single else m)
 
 

@@ -94,8 +94,29 @@ pub fn chain<T: Real>(
     Ok(out)
 }
 
+/// K transforms as row-major 4×4 matrices `[[s·R, t], [0, 0, 0, 1]]` (K·16 values, input
+/// type); the transforms are validated as for [`chain`].
+pub fn to_matrices<T: Real>(
+    scale: &[T],
+    rotation: &[T],
+    translation: &[T],
+) -> Result<Vec<T>, GeomError> {
+    let k = check_sim3s(scale, rotation, translation)?;
+    let mut out = Vec::with_capacity(16 * k);
+    for i in 0..k {
+        let f = Sim3::read(scale, rotation, translation, i);
+        for r in 0..3 {
+            out.extend((0..3).map(|c| T::from_f64(f.scale * f.rotation[(r, c)])));
+            out.push(T::from_f64(f.translation[r]));
+        }
+        out.extend([0.0, 0.0, 0.0, 1.0].map(T::from_f64));
+    }
+    Ok(out)
+}
+
 /// Apply K transforms to `points` (K·G·3 values): transform k maps the k-th group of G
-/// consecutive points. Returns the mapped points in the input type.
+/// consecutive points. Returns the mapped points in the input type; non-finite points are
+/// an error naming the first one.
 pub fn apply_points<T: Real>(
     scale: &[T],
     rotation: &[T],
@@ -111,6 +132,17 @@ pub fn apply_points<T: Real>(
                 3 * k,
                 points.len()
             ),
+        ));
+    }
+    let bad = pool::install(|| {
+        points
+            .par_chunks(3)
+            .position_first(|p| !p.iter().all(|x| x.to_f64().is_finite()))
+    });
+    if let Some(i) = bad {
+        return Err(GeomError::non_finite(
+            "points",
+            format!("non-finite values in point {i}"),
         ));
     }
     let group = points.len() / k;

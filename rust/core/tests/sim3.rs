@@ -1,7 +1,7 @@
 mod common;
 
 use common::{assert_sim3_close, flat, Rng};
-use d4rt_geometry::sim3::{align_chunks, apply_points, apply_poses, chain, Sim3};
+use d4rt_geometry::sim3::{align_chunks, apply_points, apply_poses, chain, to_matrices, Sim3};
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
 fn pack(sims: &[Sim3]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
@@ -95,6 +95,40 @@ fn apply_points_uses_one_transform_per_group() {
         .unwrap_err()
         .to_string()
         .starts_with("scale"));
+    let mut bad = flat(&pts);
+    bad[13] = f64::NAN;
+    assert_eq!(
+        apply_points(&s, &r, &t, &bad).unwrap_err().to_string(),
+        "points: non-finite values in point 4"
+    );
+}
+
+#[test]
+fn matrices_hold_scaled_rotations_and_reject_bad_transforms() {
+    let mut rng = Rng::new(14);
+    let sims = [rng.sim3(), rng.sim3()];
+    let (s, r, t) = pack(&sims);
+    let m = to_matrices(&s, &r, &t).unwrap();
+    for (k, f) in sims.iter().enumerate() {
+        let got = Matrix4::from_row_slice(&m[16 * k..16 * (k + 1)]);
+        let mut want = Matrix4::identity();
+        want.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(f.rotation * f.scale));
+        want.fixed_view_mut::<3, 1>(0, 3).copy_from(&f.translation);
+        assert!((got - want).abs().max() < 1e-12);
+    }
+    let e = |s: &[f64], r: &[f64], t: &[f64]| to_matrices(s, r, t).unwrap_err().to_string();
+    for bad in [0.0, -1.0] {
+        assert_eq!(e(&[s[0], bad], &r, &t), "scale: must be > 0");
+    }
+    assert_eq!(e(&[s[0], f64::NAN], &r, &t), "scale: non-finite values");
+    let mut r_bad = r.clone();
+    r_bad[10] = f64::INFINITY;
+    assert_eq!(e(&s, &r_bad, &t), "R: non-finite values");
+    assert_eq!(
+        e(&s, &r, &[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0]),
+        "t: non-finite values"
+    );
 }
 
 #[test]

@@ -337,6 +337,34 @@ fn apply_sim3_to_poses<'py>(
     )
 }
 
+fn matrix_impl<'py, T: Real + Element>(
+    scale: &Bound<'py, PyAny>,
+    rotation: &Bound<'py, PyAny>,
+    translation: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let py = scale.py();
+    let (s, r, t) = (
+        arr::<T>(scale, "scale")?,
+        arr::<T>(rotation, "R")?,
+        arr::<T>(translation, "t")?,
+    );
+    let (s, r, t) = (as_slice(&s), as_slice(&r), as_slice(&t));
+    let out = run(py, || sim3::to_matrices(s, r, t))?;
+    Ok(PyArray1::from_vec(py, out)
+        .reshape([s.len(), 4, 4])?
+        .into_any())
+}
+
+/// K transforms (scale (K,), R (K,3,3), t (K,3)) as (K, 4, 4) matrices `[[s R, t], [0, 1]]`.
+#[pyfunction]
+fn sim3_to_matrix<'py>(
+    scale: &Bound<'py, PyAny>,
+    rotation: &Bound<'py, PyAny>,
+    translation: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    by_dtype!(scale, matrix_impl(scale, rotation, translation))
+}
+
 /// Use `1 <= n <= max_threads()` threads in the Rust core (else ValueError, pool unchanged).
 #[pyfunction]
 fn set_num_threads(py: Python<'_>, n: usize) -> PyResult<()> {
@@ -476,6 +504,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(chain_sim3, m)?)?;
     m.add_function(wrap_pyfunction!(apply_sim3, m)?)?;
     m.add_function(wrap_pyfunction!(apply_sim3_to_poses, m)?)?;
+    m.add_function(wrap_pyfunction!(sim3_to_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(max_threads, m)?)?;
