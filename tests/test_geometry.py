@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -9,7 +12,9 @@ import numpy as np
 import pytest
 import torch
 
+import d4rt
 import d4rt.geometry as g
+from d4rt import _core
 
 # ----------------------------------------------------------------------------- references
 
@@ -132,6 +137,57 @@ def test_umeyama_robust_resists_outliers():
     np.testing.assert_allclose(robust.scale, s, rtol=3e-3)
     zero = g.umeyama_robust(src, dst, max_iters=0)
     np.testing.assert_allclose(zero.rotation, plain.rotation, atol=1e-12)
+
+
+MAGNITUDES = [1e-150, 1e-50, 1.0, 1e20, 1e35, 1e60, 1e150]
+
+
+def rotation_angle(a, b):
+    """Angle (rad) of a @ b.T, accurate near 0: |a - b|_F = 2 sqrt(2) sin(angle / 2)."""
+    return 2 * np.arcsin(min(1.0, np.linalg.norm(a - b) / (2 * np.sqrt(2))))
+
+
+@pytest.mark.parametrize("magnitude", MAGNITUDES)
+def test_umeyama_is_exact_at_extreme_magnitudes(magnitude):
+    """Exact data, s = 2: exact to 1e-12 relative at any magnitude (the covariance is formed
+    from normalised point sets; before, 1e20-1e35 and 1e150 gave ok=False, 1e60 garbage)."""
+    rng = np.random.default_rng(20)
+    r = random_rotations(rng, 1)[0]
+    src = magnitude * rng.standard_normal((20, 3))
+    t = magnitude * rng.standard_normal(3)
+    dst = 2.0 * src @ r.T + t
+    for fit in (g.umeyama(src, dst), g.umeyama_robust(src, dst)):
+        assert bool(fit.ok)
+        assert abs(float(fit.scale) / 2 - 1) <= 1e-12
+        assert rotation_angle(fit.rotation, r) <= 1e-12
+        assert np.abs(fit.translation - t).max() <= 1e-12 * magnitude
+        assert float(fit.rms) <= 1e-12 * magnitude
+
+
+@pytest.mark.parametrize("magnitude", [1e-150, 1e-50, 1e35, 1e150])
+def test_umeyama_at_extreme_magnitudes_matches_numpy_on_unit_data(magnitude):
+    """Noisy weighted problems scaled by `magnitude` give the numpy reference's fit of the
+    unscaled problem (translation and rms scaled back)."""
+    src, dst, _ = random_problems(21, 8, 30, noise=0.05)
+    w = np.random.default_rng(22).uniform(0.1, 2.0, (8, 30))
+    s, r, t, rms = ref_umeyama(src, dst, w)
+    for fit in (g.umeyama(magnitude * src, magnitude * dst, w),
+                g.umeyama_robust(magnitude * src, magnitude * dst, w, max_iters=0)):
+        assert fit.ok.all()
+        np.testing.assert_allclose(fit.scale, s, rtol=1e-12)
+        np.testing.assert_allclose(fit.rotation, r, atol=1e-12)
+        np.testing.assert_allclose(fit.translation / magnitude, t, rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(fit.rms / magnitude, rms, rtol=1e-10)
+
+
+@pytest.mark.parametrize("magnitude", [1e-30, 1e30])
+def test_umeyama_f32_at_extreme_magnitudes(magnitude):
+    src, dst, (s, r, t) = random_problems(23, 10, 20)
+    fit = g.umeyama((magnitude * src).astype(np.float32), (magnitude * dst).astype(np.float32))
+    assert fit.ok.all()
+    np.testing.assert_allclose(fit.scale, s, rtol=1e-5)
+    np.testing.assert_allclose(fit.rotation, r, atol=1e-5)
+    np.testing.assert_allclose(fit.translation / np.float32(magnitude), t, atol=1e-4)
 
 
 # ----------------------------------------------------------------------------- kinds
@@ -356,6 +412,20 @@ BAD = [
     (lambda: g.apply_sim3_to_poses(1.0, np.eye(3), np.zeros(3), C2W * 2), ValueError,
      "last row"),
     (lambda: g.matrix_to_sim3(-np.eye(4)), ValueError, "matrix"),
+    (lambda: g.apply_sim3(1.0, np.eye(3), np.zeros(3), NAN), ValueError,
+     "points: non-finite values in point 0"),
+    (lambda: g.apply_sim3(np.ones(2), np.stack([np.eye(3)] * 2), np.zeros((2, 3)),
+                          np.r_[np.zeros((3, 3)), [[0, np.inf, 0]]].reshape(2, 2, 3)),
+     ValueError, "points: non-finite values in point 3"),
+    (lambda: g.sim3_to_matrix(np.nan, np.eye(3), np.zeros(3)), ValueError,
+     "scale: non-finite values"),
+    (lambda: g.sim3_to_matrix(0.0, np.eye(3), np.zeros(3)), ValueError, "scale: must be > 0"),
+    (lambda: g.sim3_to_matrix(np.array([1.0, -2.0]), np.stack([np.eye(3)] * 2),
+                              np.zeros((2, 3))), ValueError, "scale: must be > 0"),
+    (lambda: g.sim3_to_matrix(1.0, np.full((3, 3), np.nan), np.zeros(3)), ValueError,
+     "R: non-finite values"),
+    (lambda: g.sim3_to_matrix(1.0, np.eye(3), np.array([0.0, np.inf, 0.0])), ValueError,
+     "t: non-finite values"),
     (lambda: g.set_num_threads(0), ValueError, "n must be"),
     (lambda: g.set_num_threads(10**30), ValueError, "n must be"),
     (lambda: g.OccupancyGrid(2**40, 2, 2), ValueError, "T must be"),
@@ -434,6 +504,39 @@ def test_rust_releases_the_gil():
     assert g.get_num_threads() == before
     # Holding the GIL would stall this loop for a whole fit (>= `alone`).
     assert len(gaps) > 100 and max(gaps) < 0.6 * alone, (max(gaps), alone)
+
+
+def test_thread_setters_share_one_bound():
+    """4 x the CPUs for the Rust pool (also called directly) and d4rt.set_num_threads; a
+    refused count changes neither torch nor the pool."""
+    bound = g.max_threads()
+    assert bound == 4 * (bound // 4) >= 4
+    before, torch_before = g.get_num_threads(), torch.get_num_threads()
+    message = rf"n must be <= {bound} \(4 × the {bound // 4} CPUs of this machine\), got "
+    for setter in (g.set_num_threads, _core.set_num_threads, d4rt.set_num_threads):
+        with pytest.raises(ValueError, match=message + str(bound + 1)):
+            setter(bound + 1)
+    with pytest.raises(ValueError, match=message + "100000$"):
+        g.set_num_threads(100000)
+    assert (g.get_num_threads(), torch.get_num_threads()) == (before, torch_before)
+    try:
+        d4rt.set_num_threads(bound)
+        assert (g.get_num_threads(), torch.get_num_threads()) == (bound, bound)
+        _core.set_num_threads(bound)
+    finally:
+        g.set_num_threads(before)
+        torch.set_num_threads(torch_before)
+
+
+def test_huge_thread_count_is_an_error_not_a_crash():
+    """d4rt.set_num_threads(100000) used to segfault inside torch (run in a subprocess so
+    that a regression cannot take the test session down)."""
+    code = "import d4rt; d4rt.set_num_threads(100000)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=os.environ, timeout=120)
+    assert done.returncode == 1, (done.returncode, done.stderr[-2000:])
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("ValueError: n must be <= ") and last.endswith("got 100000"), last
 
 
 def test_grid_sample_earliest_binding():

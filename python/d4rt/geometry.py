@@ -10,7 +10,8 @@ an error: it comes back flagged with ``ok=False`` and finite values.
 
 Conventions (``/work/shared/DESIGN.md``): Sim(3) is ``x -> s R x + t``; u, v in [0, 1]
 with pixel (x, y) centred at ((x+0.5)/W, (y+0.5)/H); normalised focal
-``u = f_x x/z + 0.5``. Rust threads: :func:`set_num_threads` (default: all cores).
+``u = f_x x/z + 0.5``. Rust threads: :func:`set_num_threads` (default: all cores; at most
+:func:`max_threads`).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ __all__ = [
     "get_num_threads",
     "invert_rigid",
     "matrix_to_sim3",
+    "max_threads",
     "set_num_threads",
     "sim3_to_matrix",
     "umeyama",
@@ -143,7 +145,8 @@ class _Out:
         return a
 
 
-def _positive_int(x: Any, name: str, minimum: int = 1, maximum: int = 2**62) -> int:
+def _positive_int(x: Any, name: str, minimum: int = 1, maximum: int = 2**62,
+                  why: str = "") -> int:
     if isinstance(x, bool):
         raise TypeError(f"{name} must be an int, got bool")
     try:
@@ -153,7 +156,7 @@ def _positive_int(x: Any, name: str, minimum: int = 1, maximum: int = 2**62) -> 
     if v < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {v}")
     if v > maximum:
-        raise ValueError(f"{name} must be <= {maximum}, got {v}")
+        raise ValueError(f"{name} must be <= {maximum}{why}, got {v}")
     return v
 
 
@@ -202,9 +205,11 @@ def umeyama(src: Array, dst: Array, weights: Array | None = None,
     """Least-squares Sim(3) (or SE(3) if ``with_scale=False``) with ``dst ≈ s R src + t``.
 
     src, dst: (B, N, 3) or (N, 3); weights: (B, N) / (N,) non-negative, or None (all 1).
-    Weighted centroids and covariance share the normalised weights; reflections are
-    fixed on the smallest singular value. Degenerate problems (zero total weight,
-    coincident points, collinear points or N < 3) get ``ok=False`` and the identity.
+    Weighted centroids and covariance share the normalised weights; each point set is
+    normalised by its centroid and RMS radius before the rotation is solved, so fits are
+    exact at any magnitude (1e-150 … 1e150 tested); reflections are fixed on the smallest
+    singular value. Degenerate problems (zero total weight, coincident points, collinear
+    points or N < 3) get ``ok=False`` and the identity.
     """
     s, d, w, b, n = _fit_inputs(src, dst, weights)
     raw = _core.umeyama_fit(s, d, w, b, n, _flag(with_scale, "with_scale"))
@@ -412,7 +417,8 @@ def _grouped(scale, rotation, translation, data, name: str, tail: tuple[int, ...
 def apply_sim3(scale: Array, rotation: Array, translation: Array, points: Array) -> Array:
     """``s R p + t`` for points (..., 3) and one transform (scale () or (1,), R (3, 3),
     t (3,)), or transform k applied to ``points[k]`` for K transforms and points
-    (K, ..., 3). Same shape, kind and dtype as ``points``."""
+    (K, ..., 3). Same shape, kind and dtype as ``points``; non-finite points are a
+    ValueError naming the first one (its index in the flattened (-1, 3) points)."""
     s, r, t, x = _grouped(scale, rotation, translation, points, "points", (3,))
     return _Out(points, x.dtype)(_core.apply_sim3(s, r, t, x))
 
@@ -452,12 +458,10 @@ def align_chunks(points_a: Array, points_b: Array, conf_a: Array, conf_b: Array,
 
 
 def sim3_to_matrix(scale: Array, rotation: Array, translation: Array) -> Array:
-    """4×4 matrices ``[[s R, t], [0, 1]]``: (4, 4) for one transform, (K, 4, 4) for K."""
+    """4×4 matrices ``[[s R, t], [0, 1]]``: (4, 4) for one transform, (K, 4, 4) for K.
+    Non-finite values and scales <= 0 are a ValueError, as in :func:`chain_sim3`."""
     s, r, t, single = _sim3_inputs(scale, rotation, translation)
-    m = np.zeros((s.shape[0], 4, 4), dtype=s.dtype)
-    m[:, :3, :3] = s[:, None, None] * r
-    m[:, :3, 3] = t
-    m[:, 3, 3] = 1
+    m = _core.sim3_to_matrix(s, r, t)
     return _Out(scale, s.dtype)(m[0] if single else m)
 
 
@@ -490,10 +494,18 @@ def matrix_to_sim3(matrix: Array, atol: float = 1e-5) -> Sim3:
 # ----------------------------------------------------------------------------- threads
 
 
+def max_threads() -> int:
+    """The largest thread count any setter accepts (this one, ``d4rt.set_num_threads``, the
+    Rust pool itself): 4 × the CPUs this process may use."""
+    return _core.max_threads()
+
+
 def set_num_threads(n: int) -> None:
-    """Use ``1 <= n <= 1024`` threads in the Rust core (``d4rt.set_num_threads`` also sets
-    torch)."""
-    _core.set_num_threads(_positive_int(n, "n", maximum=1024))
+    """Use ``1 <= n <= max_threads()`` threads in the Rust core (``d4rt.set_num_threads``
+    also sets torch). Above the bound: ValueError, and the pool is left as it was."""
+    bound = max_threads()  # the same message as the Rust pool's, also for huge ints
+    why = f" (4 × the {bound // 4} CPUs of this machine)"
+    _core.set_num_threads(_positive_int(n, "n", maximum=bound, why=why))
 
 
 def get_num_threads() -> int:
