@@ -6,8 +6,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, ImageDraw
+from PIL import Image, ImageDraw, ImageFont
+from PIL.PngImagePlugin import PngInfo
 
+from d4rt.atomic import atomic_path
 from d4rt.io.video import to_uint8
 
 # perceptually ordered anchors, dark violet -> blue -> green -> yellow (a viridis-like ramp)
@@ -50,12 +52,66 @@ def colorize(values: np.ndarray, vmin: float | None = None, vmax: float | None =
     return np.round(rgb).astype(np.uint8)
 
 
-def write_png(path: str | Path, image: np.ndarray) -> Path:
-    """Write an (H,W,3) uint8 image."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(np.asarray(image, np.uint8)).save(path)
-    return path
+def write_png(path: str | Path, image: np.ndarray, text: dict[str, str] | None = None) -> Path:
+    """Write an (H,W,3) uint8 image atomically, with ``text`` as PNG text chunks (metadata)."""
+    info = PngInfo()
+    for key, value in (text or {}).items():
+        info.add_text(key, value)
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.asarray(image, np.uint8)).save(tmp, format="PNG", pnginfo=info)
+    return Path(path)
+
+
+def font(size: int) -> ImageFont.ImageFont:
+    """Pillow's default font about ``size`` px high (its fixed small bitmap font before 10.1)."""
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:
+        return ImageFont.load_default()
+
+
+def with_colorbar(image: np.ndarray, lo: float, hi: float, label: str = "depth (scene units)") -> np.ndarray:
+    """(H + b, W, 3) uint8: ``image`` (H,W,3) above a white legend strip b pixels high, a
+    colour bar from the colour :func:`colorize` (inverted) gives ``lo`` (left, "near") to
+    that of ``hi`` (right, "far"), with both values and ``label`` (when it fits) under it."""
+    h, w = image.shape[:2]
+    size = int(np.clip(round(w / 32), 10, 32))
+    face, pad = font(size), max(2, size // 3)
+    near, far = f"near {lo:.3g}", f"far {hi:.3g}"
+    text_h = ImageDraw.Draw(Image.new("RGB", (1, 1))).textbbox((0, 0), near + far, font=face)[3]
+    strip = Image.new("RGB", (w, pad + size + pad + text_h + pad), (255, 255, 255))
+    bar = colorize(np.linspace(lo, hi, max(1, w - 2 * pad)), lo, hi)
+    strip.paste(Image.fromarray(np.repeat(bar[None], size, axis=0)), (pad, pad))
+    draw, y = ImageDraw.Draw(strip), 2 * pad + size
+    right = w - pad - draw.textlength(far, font=face)
+    draw.text((pad, y), near, fill=(0, 0, 0), font=face)
+    draw.text((right, y), far, fill=(0, 0, 0), font=face)
+    middle = draw.textlength(label, font=face)
+    if pad + draw.textlength(near, font=face) + 2 * pad + middle + 2 * pad <= right:
+        draw.text(((w - middle) / 2, y), label, fill=(90, 90, 90), font=face)
+    return np.concatenate([np.asarray(image, np.uint8), np.asarray(strip)])
+
+
+def resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(height,width,3) uint8: the (H,W,3) ``image`` resampled (Lanczos)."""
+    pil = Image.fromarray(np.asarray(image, np.uint8))
+    return np.asarray(pil.resize((width, height), Image.Resampling.LANCZOS))
+
+
+def side_by_side(panels: list[tuple[str, np.ndarray]], gap: int = 10) -> np.ndarray:
+    """(H,W,3) uint8: the (h_i,w_i,3) images of ``panels`` left to right on white, top-aligned,
+    each under its title, ``gap`` pixels apart."""
+    face = font(16)
+    title_h = ImageDraw.Draw(Image.new("RGB", (1, 1))).textbbox((0, 0), "Ag", font=face)[3] + 8
+    width = sum(image.shape[1] for _, image in panels) + gap * (len(panels) + 1)
+    height = title_h + max(image.shape[0] for _, image in panels) + gap
+    canvas = Image.new("RGB", (width, height), (255, 255, 255))
+    draw, x = ImageDraw.Draw(canvas), gap
+    for title, image in panels:
+        draw.text((x, 4), title, fill=(0, 0, 0), font=face)
+        canvas.paste(Image.fromarray(np.asarray(image, np.uint8)), (x, title_h))
+        x += image.shape[1] + gap
+    return np.asarray(canvas)
 
 
 def track_colors(n: int) -> np.ndarray:
@@ -115,33 +171,98 @@ def draw_tracks(video: np.ndarray, uv_px: np.ndarray, visibility: np.ndarray, *,
         yield np.asarray(image)
 
 
-def plot_trajectory(cam_to_world: np.ndarray, size: int = 512,
-                    reference: np.ndarray | None = None) -> np.ndarray:
-    """(size,size,3) top-down (x right, z up) plot of camera centres and viewing directions.
+def nice_ticks(lo: float, hi: float, count: int = 6) -> np.ndarray:
+    """Round values (steps of 1, 2 or 5 × 10^k) in [lo, hi], as near ``count`` of them as
+    such steps allow."""
+    magnitude = 10.0 ** np.floor(np.log10((hi - lo) / count))
+    step = min((m * magnitude for m in (1, 2, 5, 10)), key=lambda s: abs((hi - lo) / s - count))
+    return np.arange(np.ceil(lo / step), np.floor(hi / step) + 1) * step
 
-    An optional ``reference`` trajectory (T,4,4), e.g. ground truth, is drawn in grey.
+
+def tick_label(value: float, step: float) -> str:
+    """``value`` with as many decimals as ``step`` needs (no "-0")."""
+    decimals = max(0, int(-np.floor(np.log10(step) + 1e-9)))
+    return f"{round(value, decimals) + 0.0:.{decimals}f}"
+
+
+#: colours of plot_trajectory: the estimate, its viewing directions, the ground truth
+ESTIMATE, HEADING, GROUND_TRUTH = (220, 40, 40), (240, 160, 160), (40, 110, 220)
+
+
+def draw_legend(draw: ImageDraw.ImageDraw, items: list[tuple[str, tuple | None]], face, y: float,
+                width: int) -> float:
+    """Draw ``items`` (text, line colour or None) left to right from height ``y``, wrapping
+    at ``width``; returns the bottom of the last line."""
+    line_h = draw.textbbox((0, 0), "Ag", font=face)[3] + 4
+    x = 4.0
+    for text, color in items:
+        item_w = draw.textlength(text, font=face) + (24 if color else 0)
+        if x > 4 and x + item_w > width - 4:
+            x, y = 4.0, y + line_h
+        if color:
+            draw.line([(x, y + line_h / 2 - 2), (x + 18, y + line_h / 2 - 2)], fill=color, width=2)
+        draw.text((x + (24 if color else 0), y), text, fill=(0, 0, 0), font=face)
+        x += item_w + 14
+    return y + line_h
+
+
+def plot_trajectory(cam_to_world: np.ndarray, ground_truth: np.ndarray | None = None, size: int = 512,
+                    label: str = "estimate") -> np.ndarray:
+    """(size,size,3) uint8 top view (x right, z up) of the camera centres of ``cam_to_world``
+    (T,4,4) and their viewing directions, on square axes in scene units with ticks.
+
+    ``ground_truth`` (T,4,4) cam_to_world in the same world and units, when given, is drawn
+    beside it. Each path starts at a ring (first frame) and ends at a dot (last frame);
+    ``label`` names the estimate in the legend.
     """
-    drawn = ([(reference, (150, 150, 150))] if reference is not None else [])
-    drawn.append((cam_to_world, (220, 40, 40)))
-    centres = np.concatenate([m[:, :3, 3] for m, _ in drawn])[:, [0, 2]]
-    lo, hi = centres.min(0), centres.max(0)
-    span = max(float((hi - lo).max()), 1e-9)
-    margin = 0.12 * size
-
-    def to_px(xz):
-        p = (xz - (lo + hi) / 2) / span * (size - 2 * margin) + size / 2
-        return [(float(x), float(size - y)) for x, y in p]
-
+    paths = [] if ground_truth is None else [(np.asarray(ground_truth, np.float64), GROUND_TRUTH, "ground truth")]
+    paths.append((np.asarray(cam_to_world, np.float64), ESTIMATE, label))
+    xz = np.concatenate([m[:, :3, 3] for m, _, _ in paths])[:, [0, 2]]
+    xz = xz[np.isfinite(xz).all(1)]
+    lo, hi = (xz.min(0), xz.max(0)) if len(xz) else (np.zeros(2), np.zeros(2))
+    span = float((hi - lo).max())
+    span = 1.1 * span if span > 1e-9 * max(1.0, float(np.abs(xz).max(initial=0))) else 1.0
+    view_lo = (lo + hi) / 2 - span / 2  # (x, z) at the lower left corner of the axes
     image = Image.new("RGB", (size, size), (255, 255, 255))
-    draw = ImageDraw.Draw(image)
-    for traj, color in drawn:
-        c = traj[:, :3, 3][:, [0, 2]]
-        forward = traj[:, :3, 2][:, [0, 2]]
-        draw.line(to_px(c), fill=color, width=2)
-        norm = np.maximum(np.linalg.norm(forward, axis=1, keepdims=True), 1e-12)
-        for a, b in zip(to_px(c), to_px(c + 0.05 * span * forward / norm)):
-            draw.line([a, b], fill=(40, 40, 200), width=1)
-        a = to_px(c[:1])[0]
-        draw.ellipse([a[0] - 4, a[1] - 4, a[0] + 4, a[1] + 4], outline=color, width=2)
-    draw.text((8, 8), "camera path, top view (x right, z up); circle = first frame", fill=(0, 0, 0))
+    draw, face = ImageDraw.Draw(image), font(max(10, size // 40))
+    draw.text((4, 4), "camera path, top view (scene units)", fill=(0, 0, 0), font=face)
+    items = [(name, color) for _, color, name in paths] + [("viewing direction", HEADING),
+                                                          ("ring: first frame, dot: last", None)]
+    text_h = draw.textbbox((0, 0), "0", font=face)[3]
+    top = draw_legend(draw, items, face, 8 + text_h, size) + text_h
+    left = 4 + draw.textlength("-00.00", font=face) + 6
+    side = min(size - top - 2 * text_h - 12, size - left - 8)
+
+    def to_px(points: np.ndarray) -> list[tuple[float, float]]:
+        p = (points - view_lo) / span * side
+        return [(left + float(x), top + side - float(y)) for x, y in p]
+
+    for axis in (0, 1):
+        ticks = nice_ticks(view_lo[axis], view_lo[axis] + span)
+        step = ticks[1] - ticks[0] if len(ticks) > 1 else span
+        for value in ticks:
+            corner = view_lo.copy()
+            corner[axis] = value
+            x, y = to_px(corner[None])[0]
+            if axis == 0:
+                draw.line([(x, top), (x, top + side)], fill=(230, 230, 230))
+                draw.text((x, top + side + 3), tick_label(value, step), fill=(0, 0, 0), font=face, anchor="ma")
+            else:
+                draw.line([(left, y), (left + side, y)], fill=(230, 230, 230))
+                draw.text((left - 3, y), tick_label(value, step), fill=(0, 0, 0), font=face, anchor="rm")
+    draw.rectangle([left, top, left + side, top + side], outline=(0, 0, 0))
+    draw.text((left + side / 2, top + side + text_h + 6), "x (right)", fill=(0, 0, 0), font=face, anchor="ma")
+    draw.text((left + 4, top + 3), "z (forward)", fill=(0, 0, 0), font=face)
+    r = max(3, size // 100)
+    for traj, color, _ in paths:
+        centres = traj[:, :3, 3][:, [0, 2]]
+        if color == ESTIMATE:
+            forward = traj[:, :3, 2][:, [0, 2]]
+            forward = forward / np.maximum(np.linalg.norm(forward, axis=1, keepdims=True), 1e-12)
+            for a, b in zip(to_px(centres), to_px(centres + 0.06 * span * forward)):
+                draw.line([a, b], fill=HEADING, width=1)
+        draw.line(to_px(centres), fill=color, width=2)
+        (x0, y0), (x1, y1) = to_px(centres[[0, -1]])
+        draw.ellipse([x0 - r - 1, y0 - r - 1, x0 + r + 1, y0 + r + 1], outline=color, width=2)
+        draw.ellipse([x1 - r, y1 - r, x1 + r, y1 + r], fill=color)
     return np.asarray(image)
