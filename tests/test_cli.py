@@ -1,6 +1,7 @@
 """The d4rt command end to end: exit codes, every output written and read back."""
 
 import json
+import re
 
 import imageio.v3 as iio
 import numpy as np
@@ -54,10 +55,37 @@ def test_track_points_and_all(tmp_path, checkpoint, video_dir, capsys):
                  "--points", "0,3.5,4.5;5,30,20"]) == 0
     with np.load(out / "tracks.npz") as z:
         assert z["points_cam"].shape == (2, 6, 3)
+    for name in ("tracks.csv", "tracks.mp4"):
+        assert (out / name).is_file(), name
+
+
+def test_track_all_writes_what_points_writes_with_one_bar_per_stage(tmp_path, checkpoint, video_dir, capsys,
+                                                                    monkeypatch):
+    """`d4rt track --all`: tracks.npz, .csv and the overlay video as for --points; with
+    progress on, each stage (cameras, dense tracking) draws one bar that reaches 100 % at most
+    once, and the decodes inside dense tracking draw none of their own."""
+    from d4rt.io import outputs
+    from d4rt.pipeline import decoding
+
+    monkeypatch.setattr(decoding, "STREAM_STEP", 64)  # every decode here is big enough for a bar
     dense = tmp_path / "d"
+    assert main(["track", str(video_dir), "-o", str(dense), "--model", str(checkpoint),
+                 "--all", "--grid", "6x8"]) == 0
+    captured = capsys.readouterr()
+    assert "coverage=1" in captured.out
+    with np.load(dense / "tracks.npz") as z:
+        rows = z["visibility"].size
+    assert len((dense / "tracks.csv").read_text().splitlines()) == 1 + rows
+    assert len(list(iio.imiter(dense / "tracks.mp4"))) == 6
+    bars = re.findall(r"(?:^|[\r\n])([a-z][a-z ()0-9]*): +(\d+)%\|", captured.err)
+    assert {name for name, _ in bars} == {"cameras", "dense tracking"}, bars
+    for name in ("cameras", "dense tracking"):
+        assert [p for n, p in bars if n == name].count("0") == 1
+        assert [p for n, p in bars if n == name].count("100") <= 1
+    monkeypatch.setattr(outputs, "MAX_CSV_ROWS", rows - 1)
     assert main(["track", str(video_dir), "-o", str(dense), "--model", str(checkpoint), "--quiet",
                  "--all", "--grid", "6x8"]) == 0
-    assert "coverage=1" in capsys.readouterr().out
+    assert "tracks.csv skipped" in capsys.readouterr().out and not (dense / "tracks.csv").exists()
 
 
 @pytest.mark.parametrize("argv, message", [

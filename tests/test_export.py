@@ -224,3 +224,44 @@ def test_atomic_dir_publishes_whole_folders(tmp_path):
     with pytest.raises(ValueError, match=r"mine\.txt"), atomic_dir(target) as tmp:
         (tmp / "a.txt").write_text("three")
     assert (target / "mine.txt").exists() and [p.name for p in tmp_path.iterdir()] == ["folder"]
+
+
+def test_outputs_depth_legend_and_ground_truth_trajectory(tmp_path):
+    """Depth PNGs carry a colour bar (the image grows) and the range in their metadata, the
+    same for every frame; trajectory.png draws the ground truth when given."""
+    from PIL import Image
+
+    from d4rt.io import outputs
+    from d4rt.viz import color_range
+    from d4rt.viz.images import GROUND_TRUTH
+
+    rec = fake_reconstruction(np.random.default_rng(7), T=4, h=24, w=64)
+    video = np.zeros((4, 24, 64, 3), np.uint8)
+    outputs.write_outputs(tmp_path / "a", rec, video)
+    lo, hi = color_range(rec.depth)
+    for t in range(4):
+        png = Image.open(tmp_path / "a" / "depth" / f"depth_{t:05d}.png")
+        assert png.size[0] == 64 and png.size[1] > 24
+        assert float(png.text["depth_near"]) == pytest.approx(lo, rel=1e-5)
+        assert float(png.text["depth_far"]) == pytest.approx(hi, rel=1e-5)
+    plain = np.asarray(Image.open(tmp_path / "a" / "trajectory.png"))
+    truth = rec.cam_to_world.copy()
+    truth[:, :3, 3] += 0.3
+    outputs.write_outputs(tmp_path / "b", rec, video, ground_truth=truth)
+    compared = np.asarray(Image.open(tmp_path / "b" / "trajectory.png"))
+    assert (compared == GROUND_TRUTH).all(-1).any() and not (plain == GROUND_TRUTH).all(-1).any()
+
+
+def test_tracks_csv_only_below_the_row_limit(tmp_path, monkeypatch):
+    from d4rt.io import outputs
+
+    rng = np.random.default_rng(8)
+    n, t = 5, 3
+    tracks = Tracks(queries=np.zeros((n, 3)), points_cam=rng.normal(size=(n, t, 3)), points_world=None,
+                    uv_px=rng.uniform(0, 8, (n, t, 2)), visibility=np.ones((n, t)), confidence=np.ones((n, t)))
+    video = np.zeros((t, 8, 8, 3), np.uint8)
+    assert set(outputs.write_tracks(tmp_path, tracks, video)) == {"tracks_npz", "tracks_csv", "tracks_mp4"}
+    monkeypatch.setattr(outputs, "MAX_CSV_ROWS", n * t - 1)
+    (tmp_path / "tracks.csv").unlink()
+    assert set(outputs.write_tracks(tmp_path, tracks, video)) == {"tracks_npz", "tracks_mp4"}
+    assert not (tmp_path / "tracks.csv").exists()

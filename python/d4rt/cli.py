@@ -203,8 +203,7 @@ def cmd_track(args) -> int:
 
 
 def _track_to(args, out: Path) -> int:
-    from d4rt.io.export import save_tracks
-    from d4rt.viz import draw_tracks, write_mp4
+    from d4rt.io.outputs import MAX_CSV_ROWS, write_tracks
 
     video, rec = _reconstruct(args, points=args.points, maps=False)  # tracks need no maps
     if args.all:
@@ -214,11 +213,11 @@ def _track_to(args, out: Path) -> int:
         print(f"dense tracking: {stats}")
     else:
         tracks = rec.track(args.points)
-    save_tracks(tracks, out / "tracks.npz")
-    if not args.all:  # dense tracks: millions of rows, npz only
-        save_tracks(tracks, out / "tracks.csv")
-        write_mp4(out / "tracks.mp4", draw_tracks(video, tracks.uv_px, tracks.visibility))
-    print(f"wrote {len(tracks.queries)} tracks to {out}")
+    written = write_tracks(out, tracks, video)
+    if "tracks_csv" not in written:
+        print(f"tracks.csv skipped: {tracks.visibility.size:,} rows (tracks x frames) > {MAX_CSV_ROWS:,}; "
+              "tracks.npz holds every track")
+    print(f"wrote {len(tracks.queries)} tracks to {out}: {', '.join(p.name for p in written.values())}")
     return 0
 
 

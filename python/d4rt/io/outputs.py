@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from d4rt.eval.pose import DegenerateTrajectoryError, ate
 from d4rt.io.export import (
     confident_points,
     load_reconstruction,
@@ -15,7 +16,7 @@ from d4rt.io.export import (
     write_colmap,
     write_ply,
 )
-from d4rt.viz import color_range, colorize, draw_tracks, plot_trajectory, write_mp4, write_png
+from d4rt.viz import color_range, colorize, draw_tracks, plot_trajectory, with_colorbar, write_mp4, write_png
 
 MARKER = "reconstruction.npz"
 #: every file write_outputs may write (globs for the per-frame ones), the marker last
@@ -24,11 +25,17 @@ OUTPUT_FILES = ("points.ply", "colmap/cameras.txt", "colmap/images.txt", "colmap
                 "tracks.npz", "tracks.csv", "tracks.mp4")
 
 
+#: tracks.csv is written only up to this many rows (tracks × frames); tracks.npz holds them all
+MAX_CSV_ROWS = 1_000_000
+
+
 def write_outputs(out: str | Path, rec, video: np.ndarray, tracks=None, fps: float = 10.0,
-                  depth_dtype: str = "float32") -> dict[str, Path]:
-    """Write reconstruction.npz, points.ply, colmap/ (with images/), depth PNGs + MP4,
-    trajectory.png and, given tracks, tracks.npz/.csv and tracks.mp4; an export whose maps
-    ``rec`` lacks is skipped. Returns the written paths by name.
+                  depth_dtype: str = "float32", ground_truth: np.ndarray | None = None) -> dict[str, Path]:
+    """Write reconstruction.npz, points.ply, colmap/ (with images/), depth PNGs + MP4 (with
+    a colour bar), trajectory.png and, given tracks, their files (:func:`write_tracks`); an
+    export whose maps ``rec`` lacks is skipped. ``ground_truth`` (T,4,4) true cam_to_world:
+    trajectory.png then shows the estimate Sim(3)-aligned to it (as ATE aligns it), beside
+    it, in its units. Returns the written paths by name.
 
     reconstruction.npz is written last: its presence marks a complete output folder. A
     previous run's outputs are removed first (the marker before anything else), so a re-run
@@ -44,22 +51,48 @@ def write_outputs(out: str | Path, rec, video: np.ndarray, tracks=None, fps: flo
         written["colmap"] = write_colmap(out / "colmap", rec, video)
     if rec.depth is not None:
         lo, hi = color_range(rec.depth)  # one range for all frames, each coloured on its own
+        legend = {"depth_near": f"{lo:.6g}", "depth_far": f"{hi:.6g}", "depth_units": "scene (the model's)"}
 
         def depth_frames():
             for t, depth in enumerate(rec.depth):
-                image = colorize(depth, lo, hi)
-                write_png(out / "depth" / f"depth_{t:05d}.png", image)
+                image = with_colorbar(colorize(depth, lo, hi), lo, hi)
+                write_png(out / "depth" / f"depth_{t:05d}.png", image, legend)
                 yield image
 
         written["depth_mp4"] = write_mp4(out / "depth.mp4", depth_frames(), fps=fps)
         written["depth_png"] = out / "depth"
-    written["trajectory"] = write_png(out / "trajectory.png", plot_trajectory(rec.cam_to_world))
+    written["trajectory"] = write_png(out / "trajectory.png", trajectory_picture(rec.cam_to_world, ground_truth))
     if tracks is not None:
-        written["tracks_npz"] = save_tracks(tracks, out / "tracks.npz")
-        written["tracks_csv"] = save_tracks(tracks, out / "tracks.csv")
-        written["tracks_mp4"] = write_mp4(out / "tracks.mp4",
-                                          draw_tracks(video, tracks.uv_px, tracks.visibility), fps=fps)
+        written |= write_tracks(out, tracks, video, fps=fps)
     written["npz"] = save_reconstruction(rec, out / MARKER, depth_dtype=depth_dtype)
+    return written
+
+
+def trajectory_picture(cam_to_world: np.ndarray, ground_truth: np.ndarray | None = None,
+                       size: int = 512) -> np.ndarray:
+    """The (size,size,3) trajectory.png image of ``cam_to_world`` (T,4,4): alone, or
+    Sim(3)-aligned to the true ``ground_truth`` (T,4,4) beside it (alone, saying why, when
+    that alignment is undetermined)."""
+    if ground_truth is None:
+        return plot_trajectory(cam_to_world, size=size, label="d4rt")
+    try:
+        _, aligned = ate(cam_to_world, ground_truth)
+    except DegenerateTrajectoryError as error:
+        return plot_trajectory(cam_to_world, size=size, label=f"d4rt (no ground truth: {error})")
+    return plot_trajectory(aligned, ground_truth, size=size, label="d4rt, Sim(3)-aligned to the ground truth")
+
+
+def write_tracks(out: Path, tracks, video: np.ndarray, fps: float = 10.0) -> dict[str, Path]:
+    """tracks.npz, tracks.csv (only up to :data:`MAX_CSV_ROWS` rows) and tracks.mp4 (the
+    video with a subset of the tracks drawn, :func:`draw_tracks`) in ``out``; returns the
+    written paths by name (no "tracks_csv" when it was skipped, an older one removed)."""
+    written = {"tracks_npz": save_tracks(tracks, out / "tracks.npz")}
+    if tracks.visibility.size <= MAX_CSV_ROWS:
+        written["tracks_csv"] = save_tracks(tracks, out / "tracks.csv")
+    else:
+        (out / "tracks.csv").unlink(missing_ok=True)  # an older run's: not these tracks
+    written["tracks_mp4"] = write_mp4(out / "tracks.mp4", draw_tracks(video, tracks.uv_px, tracks.visibility),
+                                      fps=fps)
     return written
 
 

@@ -153,10 +153,11 @@ class ChunkedTracker(Tracker):
                                            decode_options=self.decode_options, num_frames=b - a)
         return self._scenes[k]
 
-    def decode_tracks(self, uv: torch.Tensor, t_src: torch.Tensor, world: bool = True) -> dict:
+    def decode_tracks(self, uv: torch.Tensor, t_src: torch.Tensor, world: bool = True,
+                      progress: bool = True) -> dict:
         """Same contract as SceneTracker.decode_tracks, over the whole video: a forward sweep
         over the chunks, then a backward one for points whose home chunk is not the first."""
-        block = _Block(self, uv, t_src, world)
+        block = _Block(self, uv, t_src, world, progress)
         for k in range(len(self.chunks)):
             block.forward(k)
         for k in range(len(self.chunks) - 2, -1, -1):
@@ -166,11 +167,11 @@ class ChunkedTracker(Tracker):
     def dense_sweep(self, world: bool) -> ChunkedSweep:
         return ChunkedSweep(self, world)
 
-    def _decode(self, out, written, seeds, idx, k, world):
+    def _decode(self, out, written, seeds, idx, k, world, progress):
         a, b = self.chunks[k]
         if idx.size == 0:
             return {}
-        raw = self._tracker(k).decode_tracks(seeds[0][idx], seeds[1][idx] - a, world=world)
+        raw = self._tracker(k).decode_tracks(seeds[0][idx], seeds[1][idx] - a, world=world, progress=progress)
         self.queries_issued += idx.size * (b - a) * (2 if world else 1)
         self._write(out, written, raw, idx, k)
         return raw
@@ -213,10 +214,11 @@ class _Block:
     the whole video and the hand-off seeds (normalised uv, global t, still tracked) of each
     direction. ``forward(k)`` for k = 0, 1, … then ``backward(k)`` for k = K−2, …, 0."""
 
-    def __init__(self, tracker: ChunkedTracker, uv: torch.Tensor, t_src: torch.Tensor, world: bool):
+    def __init__(self, tracker: ChunkedTracker, uv: torch.Tensor, t_src: torch.Tensor, world: bool,
+                 progress: bool):
         n, num_frames = uv.shape[0], tracker.num_frames
         stops = np.array([b for _, b in tracker.chunks])
-        self.tracker, self.world = tracker, world
+        self.tracker, self.world, self.progress = tracker, world, progress
         self.home = np.searchsorted(stops, t_src.numpy(), side="right")
         self.out = {
             "points_cam": np.full((n, num_frames, 3), np.nan, np.float32),
@@ -234,7 +236,7 @@ class _Block:
         (their indices, chunk k's raw outputs)."""
         tr = self.tracker
         idx = np.flatnonzero((self.home <= k) & self.ahead[2])
-        raw = tr._decode(self.out, self.written, self.ahead, idx, k, self.world)
+        raw = tr._decode(self.out, self.written, self.ahead, idx, k, self.world, self.progress)
         tr._handoff(self.ahead, raw, idx, k, k + 1)
         mine = self.home[idx] == k
         tr._handoff(self.behind, {key: v[mine] for key, v in raw.items() if v is not None},
@@ -245,7 +247,7 @@ class _Block:
         """Decode chunk k for points whose home chunk comes later."""
         tr = self.tracker
         idx = np.flatnonzero((self.home > k) & self.behind[2])
-        raw = tr._decode(self.out, self.written, self.behind, idx, k, self.world)
+        raw = tr._decode(self.out, self.written, self.behind, idx, k, self.world, self.progress)
         tr._handoff(self.behind, raw, idx, k, k - 1)
 
 
@@ -281,7 +283,7 @@ class ChunkedSweep(DenseSweep):
                 yield self._full(idx, raw)
 
     def start(self, uv: torch.Tensor, t_src: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        block = _Block(self.tracker, uv, t_src, self.world)
+        block = _Block(self.tracker, uv, t_src, self.world, progress=False)  # the dense bar counts it
         self.blocks.append(block)
         return self._full(*block.forward(self.k))
 

@@ -20,7 +20,8 @@ class Tracker:
     """What a Reconstruction tracks with: ``decode_tracks`` (by the subclass) and, on top
     of it, user points and Algorithm 1. Subclasses set num_frames, height, width."""
 
-    def decode_tracks(self, uv: torch.Tensor, t_src: torch.Tensor, world: bool = True) -> dict:
+    def decode_tracks(self, uv: torch.Tensor, t_src: torch.Tensor, world: bool = True,
+                      progress: bool = True) -> dict:
         raise NotImplementedError
 
     def track(self, points_txy, *, world: bool = True) -> Tracks:
@@ -60,15 +61,17 @@ class SceneTracker(Tracker):
     def width(self) -> int:
         return self.scene.width
 
-    def decode_tracks(self, uv: torch.Tensor, t_src: torch.Tensor, world: bool = True) -> dict:
-        """Tracks of points uv (N,2) normalised in frames t_src (N,).
+    def decode_tracks(self, uv: torch.Tensor, t_src: torch.Tensor, world: bool = True,
+                      progress: bool = True) -> dict:
+        """Tracks of points uv (N,2) normalised in frames t_src (N,); ``progress=False``
+        draws no bar (a caller's bar counts the work).
 
         Returns numpy arrays: points_cam (N,T,3), points_world (N,T,3) or None,
         uv (N,T,2) normalised, visibility (N,T), confidence (N,T).
         """
         n, num_frames = uv.shape[0], self.num_frames
-        cam = decode(self.model, self.scene, track_queries(uv, t_src, num_frames),
-                     desc="tracks", **self.decode_options)
+        options = self.decode_options | ({} if progress else {"progress": False})
+        cam = decode(self.model, self.scene, track_queries(uv, t_src, num_frames), desc="tracks", **options)
         out = {
             "points_cam": cam.points.reshape(n, num_frames, 3).numpy(),
             "uv": cam.uv.reshape(n, num_frames, 2).numpy(),
@@ -78,7 +81,7 @@ class SceneTracker(Tracker):
         }
         if world:
             wq = track_queries(uv, t_src, num_frames, t_cam=self.reference)
-            wp = decode(self.model, self.scene, wq, desc="world tracks", **self.decode_options)
+            wp = decode(self.model, self.scene, wq, desc="world tracks", **options)
             out["points_world"] = wp.points.reshape(n, num_frames, 3).numpy()
         return out
 
@@ -130,7 +133,7 @@ class DenseSweep:
 
     def start(self, uv: torch.Tensor, t_src: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
         """Start tracks at uv (n,2) in frames t_src (n,); their (uv, visibility) so far."""
-        raw = self.tracker.decode_tracks(uv, t_src, world=self.world)
+        raw = self.tracker.decode_tracks(uv, t_src, world=self.world, progress=False)  # the dense bar counts it
         self.blocks.append(raw)
         self.queries += len(uv) * self.tracker.num_frames * (2 if self.world else 1)
         return raw["uv"], raw["visibility"]
@@ -169,7 +172,7 @@ def track_all_pixels(
     occupancy = geometry.OccupancyGrid(num_frames, h, w)
     sweep = tracker.dense_sweep(world)
     starts, decode_s, sched_s, rounds = [], 0.0, 0.0, 0
-    bar = tqdm(total=num_frames * h * w, desc="dense tracking", disable=not progress, unit="px")
+    bar = tqdm(total=num_frames * h * w, desc="dense tracking", disable=not progress, unit="px", leave=False)
 
     def mark(uv_t, visibility):
         visible = visibility > visibility_threshold
