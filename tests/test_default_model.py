@@ -1,7 +1,6 @@
-"""The embedded default checkpoint end to end: the demo (main job), a held-out synthetic
-clip against its ground truth, and a real video through the command line."""
+"""The embedded default checkpoint end to end: a held-out synthetic clip against its ground
+truth and a real video through the command line (the demo, the main job: test_demo.py)."""
 
-import json
 
 import numpy as np
 import pytest
@@ -17,21 +16,6 @@ def test_embedded_checkpoint_is_shipped_and_small():
     assert weights.is_file() and (DEFAULT_DIR / "config.json").is_file()
     assert weights.stat().st_size <= 25 * 2**20
     assert not load_default().training
-
-
-def test_demo_writes_everything_and_scores_it(tmp_path, capsys):
-    """`d4rt demo` (the main job): every output written, every metric of the model and of
-    the trivial baselines computed against the exact ground truth of a test-split clip."""
-    out = tmp_path / "demo"
-    assert main(["demo", "-o", str(out), "--quiet"]) == 0
-    for name in ("reconstruction.npz", "points.ply", "depth.mp4", "trajectory.png", "tracks.npz",
-                 "tracks.mp4", "accuracy.json", "colmap/cameras.txt"):
-        assert (out / name).is_file(), name
-    result = json.loads((out / "accuracy.json").read_text())
-    assert result["clip"] == "synthetic_2000000"
-    for label, row in result["metrics"].items():
-        assert np.isfinite(row["d4rt"]) and np.isfinite(row["baseline"]), label
-    assert "d4rt demo:" in capsys.readouterr().out
 
 
 @pytest.mark.skipif(not (SHARED / "data" / "videos" / "parkour.mp4").exists(), reason="../shared/data/videos absent")

@@ -251,7 +251,7 @@ def cmd_demo(args) -> int:
 
     with folders.claim(args.output):
         run_demo(args.output, model=load_model(args.model, args.device), clip_index=args.clip,
-                 progress=not args.quiet)
+                 progress=not args.quiet, figure=args.figure)
     return 0
 
 
@@ -323,6 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="d4rt_demo", help="output folder (default d4rt_demo)")
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--clip", type=int, default=0, help="which clip of the synthetic test split")
+    p.add_argument("--figure", metavar="PNG", help="also write a one-picture summary there "
+                   "(input | depth | tracks | cameras; the README's docs/images/demo.png)")
     add_device_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
