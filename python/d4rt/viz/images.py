@@ -229,7 +229,7 @@ def plot_trajectory(cam_to_world: np.ndarray, ground_truth: np.ndarray | None = 
     items = [(name, color) for _, color, name in paths] + [("viewing direction", HEADING),
                                                           ("ring: first frame, dot: last", None)]
     text_h = draw.textbbox((0, 0), "0", font=face)[3]
-    top = draw_legend(draw, items, face, 8 + text_h, size) + text_h
+    top = draw_legend(draw, items, face, 8 + text_h, size) + 2 * text_h
     left = 4 + draw.textlength("-00.00", font=face) + 6
     side = min(size - top - 2 * text_h - 12, size - left - 8)
 
@@ -252,7 +252,7 @@ def plot_trajectory(cam_to_world: np.ndarray, ground_truth: np.ndarray | None = 
                 draw.text((left - 3, y), tick_label(value, step), fill=(0, 0, 0), font=face, anchor="rm")
     draw.rectangle([left, top, left + side, top + side], outline=(0, 0, 0))
     draw.text((left + side / 2, top + side + text_h + 6), "x (right)", fill=(0, 0, 0), font=face, anchor="ma")
-    draw.text((left + 4, top + 3), "z (forward)", fill=(0, 0, 0), font=face)
+    draw.text((left, top - 2), "z (forward)", fill=(0, 0, 0), font=face, anchor="ld")
     r = max(3, size // 100)
     for traj, color, _ in paths:
         centres = traj[:, :3, 3][:, [0, 2]]
