@@ -206,6 +206,14 @@ def draw_legend(draw: ImageDraw.ImageDraw, items: list[tuple[str, tuple | None]]
     return y + line_h
 
 
+def put(draw: ImageDraw.ImageDraw, xy: tuple[float, float], text: str, face, shift=(0.0, 0.0)) -> None:
+    """Draw black ``text`` at ``xy`` moved by ``shift`` × its (width, height): (-0.5, 0)
+    centres it below xy, (-1, -0.5) ends it left of xy (Pillow's bitmap font has no anchors)."""
+    height = draw.textbbox((0, 0), "0", font=face)[3]
+    draw.text((xy[0] + shift[0] * draw.textlength(text, font=face), xy[1] + shift[1] * height), text,
+              fill=(0, 0, 0), font=face)
+
+
 def plot_trajectory(cam_to_world: np.ndarray, ground_truth: np.ndarray | None = None, size: int = 512,
                     label: str = "estimate") -> np.ndarray:
     """(size,size,3) uint8 top view (x right, z up) of the camera centres of ``cam_to_world``
@@ -246,13 +254,13 @@ def plot_trajectory(cam_to_world: np.ndarray, ground_truth: np.ndarray | None = 
             x, y = to_px(corner[None])[0]
             if axis == 0:
                 draw.line([(x, top), (x, top + side)], fill=(230, 230, 230))
-                draw.text((x, top + side + 3), tick_label(value, step), fill=(0, 0, 0), font=face, anchor="ma")
+                put(draw, (x, top + side + 3), tick_label(value, step), face, shift=(-0.5, 0))
             else:
                 draw.line([(left, y), (left + side, y)], fill=(230, 230, 230))
-                draw.text((left - 3, y), tick_label(value, step), fill=(0, 0, 0), font=face, anchor="rm")
+                put(draw, (left - 3, y), tick_label(value, step), face, shift=(-1, -0.5))
     draw.rectangle([left, top, left + side, top + side], outline=(0, 0, 0))
-    draw.text((left + side / 2, top + side + text_h + 6), "x (right)", fill=(0, 0, 0), font=face, anchor="ma")
-    draw.text((left, top - 2), "z (forward)", fill=(0, 0, 0), font=face, anchor="ld")
+    put(draw, (left + side / 2, top + side + text_h + 6), "x (right)", face, shift=(-0.5, 0))
+    put(draw, (left, top - 3), "z (forward)", face, shift=(0, -1))
     r = max(3, size // 100)
     for traj, color, _ in paths:
         centres = traj[:, :3, 3][:, [0, 2]]
