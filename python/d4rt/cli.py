@@ -203,8 +203,7 @@ def cmd_track(args) -> int:
 
 
 def _track_to(args, out: Path) -> int:
-    from d4rt.io.export import save_tracks
-    from d4rt.viz import draw_tracks, write_mp4
+    from d4rt.io.outputs import MAX_CSV_ROWS, write_tracks
 
     video, rec = _reconstruct(args, points=args.points, maps=False)  # tracks need no maps
     if args.all:
@@ -214,11 +213,11 @@ def _track_to(args, out: Path) -> int:
         print(f"dense tracking: {stats}")
     else:
         tracks = rec.track(args.points)
-    save_tracks(tracks, out / "tracks.npz")
-    if not args.all:  # dense tracks: millions of rows, npz only
-        save_tracks(tracks, out / "tracks.csv")
-        write_mp4(out / "tracks.mp4", draw_tracks(video, tracks.uv_px, tracks.visibility))
-    print(f"wrote {len(tracks.queries)} tracks to {out}")
+    written = write_tracks(out, tracks, video)
+    if "tracks_csv" not in written:
+        print(f"tracks.csv skipped: {tracks.visibility.size:,} rows (tracks x frames) > {MAX_CSV_ROWS:,}; "
+              "tracks.npz holds every track")
+    print(f"wrote {len(tracks.queries)} tracks to {out}: {', '.join(p.name for p in written.values())}")
     return 0
 
 
@@ -252,7 +251,7 @@ def cmd_demo(args) -> int:
 
     with folders.claim(args.output):
         run_demo(args.output, model=load_model(args.model, args.device), clip_index=args.clip,
-                 progress=not args.quiet)
+                 progress=not args.quiet, figure=args.figure)
     return 0
 
 
@@ -324,6 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="d4rt_demo", help="output folder (default d4rt_demo)")
     p.add_argument("--model", help=MODEL_HELP)
     p.add_argument("--clip", type=int, default=0, help="which clip of the synthetic test split")
+    p.add_argument("--figure", metavar="PNG", help="also write a one-picture summary there "
+                   "(input | depth | tracks | cameras; the README's docs/images/demo.png)")
     add_device_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
