@@ -548,3 +548,24 @@ def test_grid_sample_earliest_binding():
     assert grid.remaining() == 12 and (grid.sample_earliest(3)[:, 0] == 1).all()
     with pytest.raises(ValueError, match="n"):
         grid.sample_earliest(-1)
+
+
+def test_a_forked_child_gets_its_own_pool():
+    """A child forked after the Rust pool started (multiprocessing's fork, DataLoader workers)
+    inherits the pool without its threads; it must start its own instead of waiting forever."""
+    import multiprocessing
+
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(64, 20, 3))
+    g.umeyama(src, src)  # the parent's pool is running
+
+    def child():
+        fit = g.umeyama(src, 2.0 * src)
+        os._exit(0 if np.allclose(np.asarray(fit.scale), 2.0) else 1)
+
+    process = multiprocessing.get_context("fork").Process(target=child)
+    process.start()
+    process.join(timeout=60)
+    if process.exitcode is None:
+        process.kill()
+    assert process.exitcode == 0  # was: None, the child hung in the inherited pool

@@ -3,7 +3,9 @@
 use rayon::{ThreadPool, ThreadPoolBuilder};
 use std::sync::{Arc, RwLock};
 
-static POOL: RwLock<Option<Arc<ThreadPool>>> = RwLock::new(None);
+/// The pool and the process that started it: a forked child inherits the parent's pool
+/// without its threads, so it starts its own (of the same size) on first use.
+static POOL: RwLock<Option<(u32, Arc<ThreadPool>)>> = RwLock::new(None);
 
 /// The CPUs this process may use.
 fn cpus() -> usize {
@@ -28,18 +30,31 @@ fn build(n: usize) -> Result<Arc<ThreadPool>, String> {
 }
 
 fn current() -> Arc<ThreadPool> {
-    if let Some(p) = POOL.read().unwrap_or_else(|e| e.into_inner()).as_ref() {
-        return p.clone();
+    let pid = std::process::id();
+    if let Some((owner, p)) = POOL.read().unwrap_or_else(|e| e.into_inner()).as_ref() {
+        if *owner == pid {
+            return p.clone();
+        }
     }
     let mut slot = POOL.write().unwrap_or_else(|e| e.into_inner());
-    if slot.is_none() {
-        // A pool of the default size; if even that fails, fall back to one thread.
-        let pool = build(cpus())
-            .or_else(|_| build(1))
-            .expect("cannot start any rayon thread");
-        *slot = Some(pool);
+    match slot.take() {
+        Some((owner, p)) if owner == pid => *slot = Some((owner, p)),
+        inherited => {
+            // A pool of the parent's size (default: one thread per CPU); if even that fails,
+            // one thread. The parent's pool is leaked: its threads do not exist here.
+            let size = inherited
+                .as_ref()
+                .map_or_else(cpus, |(_, p)| p.current_num_threads());
+            std::mem::forget(inherited);
+            let pool = build(size)
+                .or_else(|_| build(1))
+                .expect("cannot start any rayon thread");
+            *slot = Some((pid, pool));
+        }
     }
-    slot.as_ref().cloned().expect("pool was just set")
+    slot.as_ref()
+        .map(|(_, p)| p.clone())
+        .expect("pool was just set")
 }
 
 /// Use `1 <= n <= max_threads()` threads for all later parallel work (the pool is
@@ -56,7 +71,7 @@ pub fn set_num_threads(n: usize) -> Result<(), String> {
         ));
     }
     let pool = build(n).map_err(|e| format!("n: cannot start {n} threads: {e}"))?;
-    *POOL.write().unwrap_or_else(|e| e.into_inner()) = Some(pool);
+    *POOL.write().unwrap_or_else(|e| e.into_inner()) = Some((std::process::id(), pool));
     Ok(())
 }
 
