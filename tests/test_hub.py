@@ -248,12 +248,12 @@ def test_weights_cli_list_and_download(cache, capsys, conversions):
 def test_bf16_reads_tensor_by_tensor_and_matches_a_plain_cast(tmp_path):
     from safetensors.torch import load_file, save_file
 
-    from d4rt.model.weights_file import read_safetensors_as
+    from d4rt.model.weights_file import read_safetensors
 
     state = {"a": torch.randn(3, 4), "b": torch.arange(5), "c": torch.randn(2, dtype=torch.float64),
              "empty": torch.zeros(0)}
     save_file(state, str(tmp_path / "w.safetensors"))
-    read = read_safetensors_as(tmp_path / "w.safetensors", torch.bfloat16)
+    read = read_safetensors(tmp_path / "w.safetensors", torch.bfloat16)
     plain = load_file(str(tmp_path / "w.safetensors"))
     assert set(read) == set(state)
     for key, value in plain.items():

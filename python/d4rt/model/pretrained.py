@@ -18,7 +18,7 @@ from . import hub
 from .config import D4RTConfig
 from .d4rt import CONFIG_NAME, D4RT, WEIGHTS_NAME, check_dtype
 from .opend4rt import convert_opend4rt, from_opend4rt
-from .weights_file import read_safetensors, read_safetensors_as
+from .weights_file import read_safetensors
 
 
 def load(
@@ -55,11 +55,9 @@ def load_folder(directory: str | Path, *, dtype: torch.dtype | None = None, **ov
     config = D4RTConfig.load(directory / CONFIG_NAME)
     if overrides:
         config = config.replace(**overrides)
-    path = directory / WEIGHTS_NAME
-    if dtype is None:
-        return D4RT.from_state_dict(config, read_safetensors(path))
-    check_dtype(dtype)
-    return D4RT.from_state_dict(config, read_safetensors_as(path, dtype), dtype)
+    if dtype is not None:
+        check_dtype(dtype)
+    return D4RT.from_state_dict(config, read_safetensors(directory / WEIGHTS_NAME, dtype), dtype)
 
 
 def converted(source: hub.Source) -> Path:
