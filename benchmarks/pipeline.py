@@ -20,6 +20,7 @@ import time
 import numpy as np
 import torch
 
+from d4rt import load_model
 from d4rt.data.synthetic import SyntheticConfig, generate
 from d4rt.pipeline import reconstruct
 from d4rt.pipeline.cameras import estimate_cameras
@@ -31,16 +32,6 @@ SCENES = {
     "moving camera": dict(camera_motion=True, zoom=False, motion_strength=0.0),
     "highly dynamic": dict(camera_motion=True, zoom=True, motion_strength=2.0, num_objects=6),
 }
-
-
-def load_model(path):
-    if path:
-        from d4rt.model import D4RT
-
-        return D4RT.from_pretrained(path).eval()
-    from d4rt.weights import load_default
-
-    return load_default()
 
 
 def naive_seconds(model, scene, grid, sample: int) -> float:

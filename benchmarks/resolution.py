@@ -43,11 +43,11 @@ def real_frames(count: int, height: int, width: int, source: str = "pstudio.mp4"
 
 
 def bench_grid(args) -> None:
+    from d4rt import load_model
     from d4rt.pipeline import reconstruct
-    from d4rt.weights import load_default
 
     video = np.stack(list(real_frames(16, 720, 1296)))
-    model = load_default("cpu")
+    model = load_model(device="cpu")
     reconstruct(video[:2], model, progress=False)  # warm-up
     rows = {}
     for name, resolution in (("default grid", None), ("original", "original")):

@@ -44,11 +44,10 @@ def main():
     import d4rt
     from d4rt.cli import grid_points
     from d4rt.data.readers import read_video
-    from d4rt.weights import load_default
 
     video = read_video(SHARED / "pstudio.mp4", max_frames=args.frames)
     points = grid_points(*video.shape[:3], n=16)
-    model = CountingModel(load_default("cpu"))
+    model = CountingModel(d4rt.load_model(device="cpu"))
     d4rt.track(video[:16], points[:4], model, progress=False)  # warm-up
     rows = []
     for name, run in (

@@ -8,7 +8,8 @@ import pytest
 
 from d4rt.cli import main
 from d4rt.io.export import load_reconstruction
-from d4rt.weights import DEFAULT_DIR, load_default
+from d4rt.model import load_model
+from d4rt.weights import DEFAULT_DIR
 from shared_paths import SHARED
 
 
@@ -16,7 +17,7 @@ def test_embedded_checkpoint_is_shipped_and_small():
     weights = DEFAULT_DIR / "model.safetensors"
     assert weights.is_file() and (DEFAULT_DIR / "config.json").is_file()
     assert weights.stat().st_size <= 25 * 2**20
-    assert not load_default().training
+    assert not load_model().training
 
 
 def test_demo_writes_everything_and_scores_it(tmp_path, capsys):
@@ -55,7 +56,7 @@ def test_default_model_knows_square_pixels_from_the_aspect_input():
     ratios = []
     for seed in split_seeds("test")[:4]:
         clip = generate(SyntheticConfig(**SYNTHETIC_TEST_CONFIG), seed)
-        rec = d4rt.reconstruct(clip.video, load_default("cpu"), maps=False, square_pixels=False,
+        rec = d4rt.reconstruct(clip.video, load_model(device="cpu"), maps=False, square_pixels=False,
                                progress=False)
         ratios.append(np.median(rec.intrinsics[:, 0, 0] / rec.intrinsics[:, 1, 1]))
     assert 0.85 < np.median(ratios) < 1.2, ratios

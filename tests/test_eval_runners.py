@@ -306,7 +306,7 @@ def test_model_runs_decode_only_the_maps_a_benchmark_scores(monkeypatch):
     assert eval_cli.maps_for(BENCHMARKS["tapvid3d"]) == ()
     seen = []
     monkeypatch.setattr(d4rt, "reconstruct", lambda video, model, **kw: seen.append(kw))
-    monkeypatch.setattr("d4rt.weights.load_model", lambda path, device: None)
+    monkeypatch.setattr(d4rt, "load_model", lambda path, device: None)
     clip = SimpleNamespace(video=np.zeros((2, 16, 16, 3), np.uint8))
     eval_cli._model_clip_fn(None, outputs=())(clip)
     eval_cli._model_clip_fn(None, outputs=("depth",))(clip)

@@ -313,6 +313,42 @@ def test_checkpoint_round_trip_bit_exact(tmp_path):
     )
 
 
+def test_one_loader_above_the_network_and_no_import_cycle():
+    """d4rt.load_model is D4RT.from_pretrained; no module of the package imports another in a
+    cycle at module level, and the network module needs no import inside a function."""
+    import ast
+    import graphlib
+    from pathlib import Path
+
+    import d4rt
+    from d4rt.model import loading
+
+    assert d4rt.load_model is loading.load_model and D4RT.from_pretrained.__func__ is loading.from_pretrained
+    root = Path(d4rt.__file__).parent
+    modules = {".".join(p.relative_to(root.parent).with_suffix("").parts).removesuffix(".__init__"): p
+               for p in root.rglob("*.py")}
+    graph = {}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        tree = ast.parse(path.read_text())
+        graph[name] = set()
+        for node in tree.body:  # module level
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                parts = package.split(".")[: len(package.split(".")) + 1 - node.level] if node.level else []
+                base = ".".join([*parts, *([node.module] if node.module else [])])
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
+            else:
+                continue
+            graph[name] |= {t for t in targets if t in modules and t != name}
+        if name == "d4rt.model.d4rt":
+            inner = [n.lineno for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))
+                     and n not in tree.body]
+            assert inner == [], f"imports inside functions of d4rt/model/d4rt.py, lines {inner}"
+    graphlib.TopologicalSorter(graph).prepare()  # CycleError names the cycle
+
+
 def test_save_pretrained_is_atomic(tmp_path, monkeypatch):
     import d4rt.model.d4rt as module
 

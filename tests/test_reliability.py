@@ -241,7 +241,7 @@ def test_malformed_safetensors_is_one_line(capsys, checkpoint, same_stems, tmp_p
         weights = len(header).to_bytes(8, "little") + header + b"\0" * 16
     model = _model_folder(tmp_path, checkpoint, weights)
     for dtype in (None, torch.bfloat16):
-        from d4rt.model.pretrained import load_folder
+        from d4rt.model.loading import load_folder
 
         with pytest.raises(ValueError, match="not a valid safetensors file"):
             load_folder(model, dtype=dtype)

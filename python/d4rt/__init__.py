@@ -16,6 +16,7 @@ _LAZY = {
     "Queries": "d4rt.types",
     "Prediction": "d4rt.types",
     "D4RT": "d4rt.model",
+    "load_model": "d4rt.model",
     "reconstruct": "d4rt.pipeline",
     "track": "d4rt.pipeline",
     "Tracks": "d4rt.types",

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from d4rt.extras import install_hint
-from d4rt.weights import load_model
+from d4rt.model.loading import load_model
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -112,7 +112,7 @@ def _reconstruct(args, points=None, *, video_path=None, model=None, maps: bool =
     if points is not None:
         validate_points_txy(points, *video.shape[:3])
     if model is None:
-        model = load_model(args.model, args.device)
+        model = load_model(args.model, device=args.device)
     options = {"outputs": args.outputs} if args.outputs else {}
     rec = reconstruct(video, model, resolution=args.resolution, reference=args.reference,
                       chunk_length=args.chunk_length, overlap=args.overlap, batch_size=args.batch_size,
@@ -163,7 +163,7 @@ def cmd_reconstruct(args) -> int:
             written = reconstruct_to(args, args.video[0], args.output)
         print(f"wrote {len(written)} outputs to {args.output}")
         return 0
-    outcomes = batch.run(args.video, args.output, lambda device: load_model(args.model, device),
+    outcomes = batch.run(args.video, args.output, lambda device: load_model(args.model, device=device),
                          lambda video, folder, model, record: reconstruct_to(args, video, folder, model, record),
                          options=result_options(args), progress=not args.quiet)
     if batch.world()[0] == 0:
@@ -177,7 +177,7 @@ def cmd_weights(args) -> int:
     if args.action == "download":
         if not args.name:
             raise ValueError("weights download needs NAME: a known name (d4rt weights list) or a Hub repo id")
-        from d4rt.model.pretrained import local_files
+        from d4rt.model.loading import local_files
 
         print(f"{args.name}: ready in {local_files(args.name, args.revision).path}")
         return 0
@@ -251,7 +251,7 @@ def cmd_demo(args) -> int:
     from d4rt.io import folders
 
     with folders.claim(args.output):
-        run_demo(args.output, model=load_model(args.model, args.device), clip_index=args.clip,
+        run_demo(args.output, model=load_model(args.model, device=args.device), clip_index=args.clip,
                  progress=not args.quiet)
     return 0
 

@@ -71,9 +71,8 @@ def _model_clip_fn(model_path: str | None, device: str = "auto", square_pixels: 
     decoding only ``outputs`` (none: cameras and tracks only). Maps are decoded at the
     video's own resolution, where the benchmarks' ground truth is."""
     import d4rt
-    from d4rt.weights import load_model
 
-    model = load_model(model_path, device)
+    model = d4rt.load_model(model_path, device=device)
     maps = {"outputs": outputs} if outputs else {"maps": False}
 
     def reconstruct(clip):

@@ -1,21 +1,9 @@
-"""The D4RT network (encoder, query decoder, heads), its configuration and checkpoints."""
+"""The D4RT network, its configuration, checkpoints and the one model loader (``load_model``)."""
 
 from .config import PRESETS, D4RTConfig
 from .d4rt import D4RT
+from .loading import load_model
+from .opend4rt import convert_opend4rt, from_opend4rt
 from .scene import Scene
 
-__all__ = ["D4RT", "D4RTConfig", "PRESETS", "Scene", "from_opend4rt", "convert_opend4rt"]
-
-
-def from_opend4rt(checkpoint_path, config_path=None, **options):
-    """Build a D4RT from an OpenD4RT checkpoint (see ``d4rt.model.opend4rt``)."""
-    from .opend4rt import from_opend4rt as load
-
-    return load(checkpoint_path, config_path, **options)
-
-
-def convert_opend4rt(src, dst, config_path=None, **options):
-    """Convert an OpenD4RT checkpoint into a D4RT checkpoint directory ``dst``."""
-    from .opend4rt import convert_opend4rt as convert
-
-    return convert(src, dst, config_path, **options)
+__all__ = ["D4RT", "D4RTConfig", "PRESETS", "Scene", "convert_opend4rt", "from_opend4rt", "load_model"]

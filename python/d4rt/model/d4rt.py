@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import ClassVar
 
 import torch
 from safetensors.torch import save_file
@@ -51,6 +53,10 @@ def _init_weights(module: nn.Module) -> None:
 
 class D4RT(nn.Module):
     """Encoder (video -> F) + query decoder (F, queries -> Prediction); see docs/model.md."""
+
+    #: ``D4RT.from_pretrained(name_or_path, device=None, revision=None, *, dtype=None, **overrides)``:
+    #: ``d4rt.load_model``, set by ``d4rt.model.loading`` (the loader sits above this module)
+    from_pretrained: ClassVar[Callable[..., D4RT]]
 
     def __init__(self, config: D4RTConfig):
         super().__init__()
@@ -379,28 +385,3 @@ class D4RT(nn.Module):
             model = cls(config)
         model.load_weights(state_dict, assign=True)
         return model.eval()
-
-    @classmethod
-    def from_pretrained(
-        cls,
-        name_or_path: str | Path,
-        device: str | torch.device | None = None,
-        revision: str | None = None,
-        *,
-        dtype: torch.dtype | None = None,
-        **overrides,
-    ) -> D4RT:
-        """Load a model by name or path, in eval mode on ``device`` (None/"auto": CUDA if
-        available, else CPU).
-
-        name_or_path: a folder written by ``save_pretrained``; an OpenD4RT checkpoint file
-        (or its folder, converted on the fly); a known name (``d4rt weights list``, e.g.
-        "opend4rt-48"); or a Hugging Face Hub repo id "org/name[/folder]" holding either
-        format (needs ``pip install "d4rt-recon[hub]"``). revision: Hub branch, tag or commit.
-        dtype: load the weights in this dtype (e.g. torch.bfloat16; run with autocast).
-        overrides change config fields (e.g. ``max_frames=64``; learned tables are then
-        interpolated). Weights are memory-mapped, not copied (docs/model.md#checkpoints).
-        """
-        from .pretrained import load  # pretrained builds on this module
-
-        return load(name_or_path, device=device, revision=revision, dtype=dtype, **overrides)

@@ -1,22 +1,19 @@
-"""Model weights by name: known releases, local paths and Hugging Face Hub repositories.
+"""Model files by name: known releases, local paths and Hugging Face Hub repositories.
 
-``resolve(name_or_path)`` turns what a user typed into files on disk (a :class:`Source`);
-Hub files go through ``huggingface_hub`` (its cache, ``HF_HUB_OFFLINE``, revisions,
-resumable downloads), imported only when needed (``pip install "d4rt-recon[hub]"``). Every Hub
-file is checked against the hash the Hub names it by (its cache blob name: sha256 for
-large files, git's blob sha1 for small ones) before use; a corrupt file is removed and
-fetched again, never loaded. The d4rt conversion of a Hub OpenD4RT checkpoint is cached
-in ``<hub cache>/models--org--name/d4rt/``, beside the download, so ``hf cache delete``
-removes both.
+``resolve(name_or_path)`` turns what a user typed into files on disk (a :class:`Source`).
+Hub files go through huggingface_hub's public API only (``hf_hub_download`` and
+``try_to_load_from_cache``: its cache, downloads, ``HF_HUB_OFFLINE``, revisions and errors),
+imported when needed (``pip install "d4rt-recon[hub]"``). The d4rt conversion of a Hub
+OpenD4RT checkpoint is kept in d4rt's own cache folder (:func:`cache_dir`), never inside
+the Hub's.
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
 import re
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 from d4rt.extras import require
 
@@ -46,7 +43,7 @@ class Release:
 
 
 # Repository and file names from OpenD4RT's README (github.com/Lijiaxin0111/Open-d4rt,
-# "Checkpoint Zoo" / "Checkpoint Download"); no sha256 is published: the Hub's own hash is checked.
+# "Checkpoint Zoo" / "Checkpoint Download").
 RELEASES = {
     r.name: r
     for r in (
@@ -72,6 +69,13 @@ class Source:
 
 def is_d4rt_dir(path: Path) -> bool:
     return all((path / name).is_file() for name in D4RT_FILES)
+
+
+def cache_dir() -> Path:
+    """d4rt's own cache folder: ``$D4RT_CACHE``, else ``$XDG_CACHE_HOME/d4rt``, else ``~/.cache/d4rt``."""
+    if os.environ.get("D4RT_CACHE"):
+        return Path(os.environ["D4RT_CACHE"]).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache").expanduser() / "d4rt"
 
 
 def resolve(name_or_path: str | Path, revision: str | None = None) -> Source:
@@ -119,140 +123,54 @@ def hub():
     return require("huggingface_hub", "hub", "loading models by name")
 
 
+def _inside(folder: str, name: str) -> str:
+    return f"{folder}/{name}" if folder else name
+
+
 def _from_hub(repo_id: str, sub: str, revision: str | None, text: str, release: bool = False) -> Source:
-    """Fetch a d4rt folder (unless ``release``: known OpenD4RT files), else an OpenD4RT
-    checkpoint and its model.yaml, from ``sub`` (a folder or a checkpoint file) of a repo."""
+    """Download (or find in the Hub cache) a d4rt folder (unless ``release``: known OpenD4RT
+    files), else an OpenD4RT checkpoint and its model.yaml, from ``sub`` (a folder or a
+    checkpoint file) of a repo."""
     hf = hub()
-    missing = hf.errors.EntryNotFoundError  # includes LocalEntryNotFoundError (offline, not cached)
-    join = (lambda name: f"{sub}/{name}") if sub else (lambda name: name)
+    # (format, config file, weights file): the small config first, so a repo lacking it fails fast
+    if sub.endswith(CHECKPOINT_SUFFIXES):
+        candidates = [("opend4rt", _inside(sub.rpartition("/")[0], OPEND4RT_FILES[1]), sub)]
+    else:
+        candidates = [] if release else [("d4rt", *(_inside(sub, name) for name in D4RT_FILES))]
+        candidates.append(("opend4rt", *(_inside(sub, name) for name in reversed(OPEND4RT_FILES))))
     try:
-        if sub.endswith(CHECKPOINT_SUFFIXES):
-            ckpt_name = sub
-            config_name = "/".join((*Path(sub).parts[:-1], OPEND4RT_FILES[1]))
-        else:
-            if not release:
-                try:
-                    files = [fetch(repo_id, join(name), revision) for name in D4RT_FILES]
-                    return Source("d4rt", files[0].parent)
-                except missing:
-                    pass
-            ckpt_name, config_name = (join(name) for name in OPEND4RT_FILES)
-        config = fetch(repo_id, config_name, revision)
-        ckpt = fetch(repo_id, ckpt_name, revision)
-    except missing as err:
-        offline = ", HF_HUB_OFFLINE is set and it is not cached" if hf.constants.HF_HUB_OFFLINE else ""
-        raise ValueError(f"model {text!r}: no d4rt ({' + '.join(D4RT_FILES)}) or OpenD4RT "
-                         f"({' + '.join(OPEND4RT_FILES)}) checkpoint in Hub repo {repo_id}"
-                         f"{'/' + sub if sub else ''} ({type(err).__name__}{offline})") from None
+        for kind, config_name, weights_name in candidates:
+            try:
+                config, weights = [Path(hf.hf_hub_download(repo_id, name, revision=revision))
+                                   for name in (config_name, weights_name)]
+            except hf.errors.EntryNotFoundError:  # includes LocalEntryNotFoundError (offline, not cached)
+                continue
+            if kind == "d4rt":
+                return Source("d4rt", weights.parent)
+            return Source("opend4rt", weights, config, _converted_dir(repo_id, weights_name, weights))
     except (hf.errors.RepositoryNotFoundError, hf.errors.RevisionNotFoundError) as err:
         raise ValueError(f"model {text!r}: {type(err).__name__} for Hub repo {repo_id} "
                          f"(revision {revision or 'main'})") from None
-    return Source("opend4rt", ckpt, config, _converted(ckpt, ckpt_name, config))
+    offline = " (HF_HUB_OFFLINE is set and it is not cached)" if hf.constants.HF_HUB_OFFLINE else ""
+    raise ValueError(f"model {text!r}: no d4rt ({' + '.join(D4RT_FILES)}) or OpenD4RT "
+                     f"({' + '.join(OPEND4RT_FILES)}) checkpoint in Hub repo {repo_id}"
+                     f"{'/' + sub if sub else ''}{offline}")
 
 
-def fetch(repo_id: str, filename: str, revision: str | None = None) -> Path:
-    """Download (or find in the cache) one Hub file, verified against its hash; a corrupt
-    copy is removed and fetched again. Raises ValueError if it cannot be made whole."""
-    hf = hub()
-    path = Path(hf.hf_hub_download(repo_id, filename, revision=revision))
-    if _verified(path, filename):
-        return path
-    _discard(path)
-    where = f"{repo_id}/{filename}"
-    if hf.constants.HF_HUB_OFFLINE:
-        raise ValueError(f"the cached {where} was corrupt (hash mismatch) and is removed; "
-                         "HF_HUB_OFFLINE is set, so it cannot be fetched again: rerun online")
-    path = Path(hf.hf_hub_download(repo_id, filename, revision=revision, force_download=True))
-    if not _verified(path, filename):
-        _discard(path)
-        raise ValueError(f"{where} failed its hash check after a fresh download; removed it")
-    return path
-
-
-def is_cached(repo_id: str, filename: str, revision: str | None = None) -> bool:
-    """Whether the Hub cache holds ``filename`` of ``repo_id`` (no network)."""
-    return isinstance(hub().try_to_load_from_cache(repo_id, filename, revision=revision), str)
+def _converted_dir(repo_id: str, filename: str, path: Path) -> Path:
+    """The folder in :func:`cache_dir` for the d4rt conversion of Hub file ``filename`` of
+    ``repo_id``, downloaded to ``path``: keyed by repo, commit and file."""
+    # hf_hub_download and try_to_load_from_cache return <hub cache>/models--org--name/snapshots/
+    # <commit>/<filename> (huggingface_hub's documented cache layout): the commit is read from there
+    commit = path.parents[len(PurePosixPath(filename).parts) - 1].name
+    return cache_dir() / "converted" / repo_id.replace("/", "--") / commit / filename.replace("/", "--")
 
 
 def cache_state(release: Release) -> str:
     """"not cached", "downloaded" or "downloaded + converted" (no network)."""
-    if not all(is_cached(release.repo_id, f) for f in release.files):
-        return "not cached"
-    return "downloaded + converted" if converted_folder(release) else "downloaded"
-
-
-def converted_folder(release: Release, revision: str | None = None) -> Path | None:
-    """The cached d4rt conversion of a known release, or None if it is not cached (no network)."""
     hf = hub()
-    paths = [hf.try_to_load_from_cache(release.repo_id, f, revision=revision) for f in release.files]
-    if not all(isinstance(p, str) for p in paths):
-        return None
-    ckpt, config = (Path(p) for p in paths)
-    folder = _converted(ckpt, release.files[0], config)
-    return folder if is_d4rt_dir(folder) else None
-
-
-# ---- cache files -------------------------------------------------------------------------
-def _repo_folder(pointer: Path, filename: str) -> Path:
-    """<cache>/models--org--name of a snapshot file <repo>/snapshots/<commit>/<filename>."""
-    return pointer.parents[len(Path(filename).parts) + 1]
-
-
-def _converted(ckpt: Path, ckpt_name: str, config: Path) -> Path:
-    """Folder for the d4rt conversion of this checkpoint + config (keyed by their content)."""
-    key = f"{_identity(ckpt)}-{_identity(config)[:12]}"
-    return _repo_folder(ckpt, ckpt_name) / "d4rt" / "converted" / key
-
-
-def _etag(pointer: Path) -> str | None:
-    """The blob name (content hash) a snapshot symlink points to; None without symlinks."""
-    return Path(os.readlink(pointer)).name if pointer.is_symlink() else None
-
-
-def _identity(pointer: Path) -> str:
-    """A key that changes with the file's content: its etag, else size and mtime."""
-    etag = _etag(pointer)
-    if etag is not None:
-        return etag
-    stat = pointer.stat()
-    return f"{stat.st_size}-{stat.st_mtime_ns}"
-
-
-def file_hash(path: Path, kind: str) -> str:
-    """Hex digest of a file: "sha256" of its bytes or "git-sha1" (git's blob hash)."""
-    if kind == "sha256":
-        digest = hashlib.sha256()
-    else:
-        digest = hashlib.sha1()
-        digest.update(b"blob %d\0" % path.stat().st_size)
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 24), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def _verified(pointer: Path, filename: str) -> bool:
-    """Hash check against the blob name (64 hex: sha256, 40 hex: git sha1); a passed check
-    is remembered (size + mtime) so a 14 GB file is hashed once. True if unverifiable."""
-    etag = _etag(pointer)
-    kind = {64: "sha256", 40: "git-sha1"}.get(len(etag or ""))
-    if kind is None or not re.fullmatch(r"[0-9a-f]+", etag):
-        return True
-    stat = pointer.stat()
-    stamp = f"{stat.st_size} {stat.st_mtime_ns}"
-    marker = _repo_folder(pointer, filename) / "d4rt" / "verified" / etag
-    if marker.is_file() and marker.read_text() == stamp:
-        return True
-    if file_hash(pointer, kind) != etag:
-        return False
-    marker.parent.mkdir(parents=True, exist_ok=True)
-    marker.write_text(stamp)
-    return True
-
-
-def _discard(pointer: Path) -> None:
-    """Remove a snapshot file and the blob it points to."""
-    blob = pointer.parent / os.readlink(pointer) if pointer.is_symlink() else None
-    pointer.unlink(missing_ok=True)
-    if blob is not None:
-        blob.unlink(missing_ok=True)
+    paths = [hf.try_to_load_from_cache(release.repo_id, name) for name in release.files]
+    if not all(isinstance(path, str) for path in paths):
+        return "not cached"
+    converted = _converted_dir(release.repo_id, release.files[0], Path(paths[0]))
+    return "downloaded + converted" if is_d4rt_dir(converted) else "downloaded"

@@ -248,7 +248,7 @@ def map_state_dict(state: dict[str, torch.Tensor], cfg: D4RTConfig) -> dict[str,
     missing, unexpected = sorted(expected - set(state)), sorted(set(state) - expected)
     if missing or unexpected:
         hint = (
-            " (this looks like a d4rt checkpoint: use D4RT.from_pretrained)"
+            " (this looks like a d4rt checkpoint: use d4rt.load_model)"
             if "heads.proj.weight" in state
             else ""
         )

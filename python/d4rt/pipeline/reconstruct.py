@@ -39,14 +39,17 @@ def _chunking(config, chunk_length, overlap) -> tuple[int, int]:
 
 
 def prepare_model(model, device, autocast):
-    """(model on its device, autocast flag): the embedded default when ``model`` is None;
-    ``device`` None keeps a given model where it is (the default model: CUDA if available);
-    ``autocast`` None picks bf16 where the device runs it fast (d4rt.device.default_autocast)."""
-    target = resolve_device(device) if device is not None else None  # validated up front
-    if model is None:
-        from d4rt.weights import load_default
+    """(model on its device, autocast flag): ``model`` None or a name or path is loaded by
+    ``d4rt.load_model`` (None: the embedded default) on ``device`` (None: CUDA if available);
+    ``device`` None keeps a given model where it is; ``autocast`` None picks bf16 where the
+    device runs it fast (d4rt.device.default_autocast)."""
+    from pathlib import PurePath
 
-        model = load_default(target)
+    from d4rt.model.loading import load_model
+
+    target = resolve_device(device) if device is not None else None  # validated up front
+    if model is None or isinstance(model, (str, PurePath)):
+        model = load_model(model, device=target)
     elif target is not None and hasattr(model, "to"):
         model = model.to(target)
     where = getattr(model, "device", None)
