@@ -1,6 +1,6 @@
 """Models by name (d4rt.load_model, d4rt.model.hub): a Hub cache built on disk in
 huggingface_hub's own layout from the OpenD4RT fixture (../shared/fixtures/opend4rt), offline
-mode, a local HTTP endpoint on 127.0.0.1; no network."""
+mode, a local HTTP endpoint on 127.0.0.1 and a port where nothing listens; no network."""
 
 from __future__ import annotations
 
@@ -8,8 +8,11 @@ import hashlib
 import http.server
 import io
 import os
+import socket
+import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -150,7 +153,7 @@ def test_d4rt_format_repo_and_revision(cache, tmp_path):
     loaded = d4rt.load_model("fixture-org/d4rt-tiny", device="cpu", revision=COMMIT)
     for key, value in model.state_dict().items():
         assert torch.equal(loaded.state_dict()[key], value)
-    with pytest.raises(ValueError, match="HF_HUB_OFFLINE is set"):  # never cached
+    with pytest.raises(ValueError, match="not in the Hub cache and HF_HUB_OFFLINE is set"):  # never cached
         d4rt.load_model("fixture-org/d4rt-tiny", device="cpu", revision="v2")
 
 
@@ -234,6 +237,47 @@ def test_every_model_flag_takes_a_model_name(cache, monkeypatch, tmp_path):
     assert _model_clip_fn("opend4rt-48", "cpu", outputs=())(clip).camera_ok.shape == (4,)
 
 
+# ---- the Hub unreachable or offline: one line, no retry lines -------------------------------
+def _closed_port() -> int:
+    """A port of 127.0.0.1 where nothing listens (bound, then closed: connections are refused)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _one_line(capfd, argv) -> str:
+    code = cli.main([str(a) for a in argv])
+    out, err = capfd.readouterr()
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1 and lines[0].startswith("d4rt: error: "), err
+    assert "Retry" not in out + err
+    return lines[0]
+
+
+def test_unreachable_hub_is_one_line_without_retry_lines(cache, capfd, monkeypatch, tmp_path):
+    _online(monkeypatch, f"http://127.0.0.1:{_closed_port()}")
+    waits = []
+    monkeypatch.setattr(time, "sleep", waits.append)  # huggingface_hub's back-off, without the wait
+    video = write_mp4(tmp_path / "v.mp4", pattern_video(0, frames=4), fps=6)
+    line = _one_line(capfd, ["reconstruct", video, "-o", tmp_path / "o", "--model", "opend4rt-48", "--quiet"])
+    assert "cannot reach the Hugging Face Hub" in line and "d4rt weights download opend4rt-48" in line
+    assert "HF_HUB_OFFLINE=1" in line
+    assert waits  # huggingface_hub did retry, silently
+
+
+def test_offline_and_not_cached_is_one_line(tmp_path):
+    video = write_mp4(tmp_path / "v.mp4", pattern_video(0, frames=4), fps=6)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HUB_CACHE": str(tmp_path / "hub"),
+           "D4RT_CACHE": str(tmp_path / "d4rt-cache")}
+    run = subprocess.run([sys.executable, "-m", "d4rt", "reconstruct", str(video), "-o", str(tmp_path / "o"),
+                          "--model", "opend4rt-48", "--quiet"], env=env, capture_output=True, text=True, timeout=120)
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 1 and len(lines) == 1 and "Retry" not in run.stdout, run.stderr
+    assert lines[0].startswith("d4rt: error: model 'opend4rt-48': ")
+    assert "not in the Hub cache and HF_HUB_OFFLINE is set" in lines[0]
+    assert "d4rt weights download opend4rt-48" in lines[0]
+
+
 class _Hub(http.server.BaseHTTPRequestHandler):
     """Serves /{repo}/resolve/{revision}/{file} with the Hub's headers (ETag, X-Repo-Commit)."""
 
@@ -289,13 +333,6 @@ def test_downloaded_then_loaded_from_the_cache_when_the_hub_is_gone(cache, serve
     served.server_close()  # connections to its port are now refused
     _assert_fixture_outputs(d4rt.load_model("tiny-test", device="cpu"))
     assert len(conversions) == 1
-
-
-def _one_line(capfd, argv) -> str:
-    code = cli.main([str(a) for a in argv])
-    lines = capfd.readouterr().err.strip().splitlines()
-    assert code == 1 and len(lines) == 1 and lines[0].startswith("d4rt: error: "), lines
-    return lines[0]
 
 
 def test_a_repo_without_a_checkpoint_says_so(cache, served, capfd):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import re
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -118,9 +119,20 @@ def _local(path: Path) -> Source:
 
 def hub():
     """The huggingface_hub module, or a one-line ImportError saying what to install."""
-    for module in ("huggingface_hub.constants", "huggingface_hub.errors"):
+    for module in ("huggingface_hub.constants", "huggingface_hub.errors", "huggingface_hub.utils.logging"):
         require(module, "hub", "loading models by name")
     return require("huggingface_hub", "hub", "loading models by name")
+
+
+@contextmanager
+def _quiet(hf):
+    """huggingface_hub's warnings (two lines per retry) silenced: the caller reports a failure once."""
+    verbosity = hf.utils.logging.get_verbosity()
+    hf.utils.logging.set_verbosity_error()
+    try:
+        yield
+    finally:
+        hf.utils.logging.set_verbosity(verbosity)
 
 
 def _inside(folder: str, name: str) -> str:
@@ -130,7 +142,8 @@ def _inside(folder: str, name: str) -> str:
 def _from_hub(repo_id: str, sub: str, revision: str | None, text: str, release: bool = False) -> Source:
     """Download (or find in the Hub cache) a d4rt folder (unless ``release``: known OpenD4RT
     files), else an OpenD4RT checkpoint and its model.yaml, from ``sub`` (a folder or a
-    checkpoint file) of a repo."""
+    checkpoint file) of a repo. One-line ValueErrors tell "offline and not cached", "cannot
+    reach the Hub" and "the repo lacks these files" apart."""
     hf = hub()
     # (format, config file, weights file): the small config first, so a repo lacking it fails fast
     if sub.endswith(CHECKPOINT_SUFFIXES):
@@ -138,23 +151,36 @@ def _from_hub(repo_id: str, sub: str, revision: str | None, text: str, release: 
     else:
         candidates = [] if release else [("d4rt", *(_inside(sub, name) for name in D4RT_FILES))]
         candidates.append(("opend4rt", *(_inside(sub, name) for name in reversed(OPEND4RT_FILES))))
+    offline = local_only = bool(hf.constants.HF_HUB_OFFLINE)
     try:
-        for kind, config_name, weights_name in candidates:
-            try:
-                config, weights = [Path(hf.hf_hub_download(repo_id, name, revision=revision))
-                                   for name in (config_name, weights_name)]
-            except hf.errors.EntryNotFoundError:  # includes LocalEntryNotFoundError (offline, not cached)
-                continue
-            if kind == "d4rt":
-                return Source("d4rt", weights.parent)
-            return Source("opend4rt", weights, config, _converted_dir(repo_id, weights_name, weights))
+        with _quiet(hf):
+            for kind, config_name, weights_name in candidates:
+                try:
+                    config, weights = [Path(hf.hf_hub_download(repo_id, name, revision=revision,
+                                                               local_files_only=local_only))
+                                       for name in (config_name, weights_name)]
+                except hf.errors.LocalEntryNotFoundError:  # not cached, and offline or the Hub unreachable
+                    local_only = True  # so the next candidate comes from the cache or not at all
+                    continue
+                except hf.errors.EntryNotFoundError:  # the Hub says the repo lacks it
+                    continue
+                if kind == "d4rt":
+                    return Source("d4rt", weights.parent)
+                return Source("opend4rt", weights, config, _converted_dir(repo_id, weights_name, weights))
     except (hf.errors.RepositoryNotFoundError, hf.errors.RevisionNotFoundError) as err:
         raise ValueError(f"model {text!r}: {type(err).__name__} for Hub repo {repo_id} "
                          f"(revision {revision or 'main'})") from None
-    offline = " (HF_HUB_OFFLINE is set and it is not cached)" if hf.constants.HF_HUB_OFFLINE else ""
+    where = f"Hub repo {repo_id}{'/' + sub if sub else ''}"
+    if offline:
+        raise ValueError(f"model {text!r}: {where} is not in the Hub cache and HF_HUB_OFFLINE is set; "
+                         f"download it on a connected machine (`d4rt weights download {text}`) and copy "
+                         "the cache, or unset HF_HUB_OFFLINE")
+    if local_only:
+        raise ValueError(f"model {text!r}: cannot reach the Hugging Face Hub ({hf.constants.ENDPOINT}) and "
+                         f"{where} is not in its cache; download on a connected machine (`d4rt weights "
+                         f"download {text}`) and copy the cache, or set HF_HUB_OFFLINE=1")
     raise ValueError(f"model {text!r}: no d4rt ({' + '.join(D4RT_FILES)}) or OpenD4RT "
-                     f"({' + '.join(OPEND4RT_FILES)}) checkpoint in Hub repo {repo_id}"
-                     f"{'/' + sub if sub else ''}{offline}")
+                     f"({' + '.join(OPEND4RT_FILES)}) checkpoint in {where}")
 
 
 def _converted_dir(repo_id: str, filename: str, path: Path) -> Path:
