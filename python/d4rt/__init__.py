@@ -18,6 +18,7 @@ _LAZY = {
     "D4RT": "d4rt.model",
     "encode": "d4rt.pipeline",
     "Scene": "d4rt.pipeline",
+    "load_model": "d4rt.model",
     "reconstruct": "d4rt.pipeline",
     "track": "d4rt.pipeline",
     "Tracks": "d4rt.types",
