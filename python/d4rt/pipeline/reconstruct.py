@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import PurePath
+
 import numpy as np
 
 from d4rt.device import default_autocast, resolve_device
 from d4rt.io.video import as_video
+from d4rt.model.loading import load_model
 from d4rt.pipeline.longvideo import plan_chunks
 from d4rt.pipeline.maps import DEFAULT_OUTPUTS, check_outputs
 from d4rt.pipeline.scene import DEFAULT_MEMORY_BUDGET, Scene
@@ -33,10 +36,6 @@ def prepare_model(model, device, autocast):
     ``d4rt.load_model`` (None: the embedded default) on ``device`` (None: CUDA if available);
     ``device`` None keeps a given model where it is; ``autocast`` None picks bf16 where the
     device runs it fast (d4rt.device.default_autocast)."""
-    from pathlib import PurePath
-
-    from d4rt.model.loading import load_model
-
     target = resolve_device(device) if device is not None else None  # validated up front
     if model is None or isinstance(model, (str, PurePath)):
         model = load_model(model, device=target)
@@ -73,7 +72,9 @@ def encode(
 
     video: path (video file or folder of frames) or (T,H,W,3) array/tensor, uint8 or float
     in [0,1]; ``stride`` keeps every n-th frame, ``max_frames`` at most that many.
-    model: a D4RT (or anything with encode/decode); None: the embedded default checkpoint.
+    model: a D4RT (or anything with encode/decode), or what :func:`d4rt.load_model` takes — a
+    known name (``"opend4rt-48"``), a Hub repo id, a d4rt folder or an OpenD4RT checkpoint;
+    None: the embedded default checkpoint.
     device: "auto", "cpu", "cuda", "cuda:N" (None: a given model's own device, else auto);
     answers come back as host numpy arrays. autocast: bf16 (None: where the device runs it
     fast; False: fp32). reference: the frame whose camera is the world.
