@@ -195,27 +195,6 @@ fn add_sums(mut a: Sums, b: Sums) -> Sums {
     a
 }
 
-/// Powers of two `kx`, `ky` such that the problem's points are `src·kx`, `dst·ky` (and its
-/// weights the caller's times a power of two, which changes nothing).
-#[derive(Clone, Copy)]
-struct Units {
-    kx: f64,
-    ky: f64,
-}
-
-impl Units {
-    const ONE: Units = Units { kx: 1.0, ky: 1.0 };
-
-    /// `f` (problem's units) in the caller's units.
-    fn to_caller(self, f: &Sim3) -> Sim3 {
-        Sim3 {
-            scale: f.scale * self.kx / self.ky,
-            rotation: f.rotation,
-            translation: f.translation / self.ky,
-        }
-    }
-}
-
 /// The power of two `2⁻ᵉ` that brings `max |v|` into `[1, 2)` (1 if all are zero), or
 /// `None` if a value is not finite.
 fn normalising_power<T: Real>(v: &[T]) -> Option<f64> {
@@ -237,12 +216,14 @@ fn normalising_power<T: Real>(v: &[T]) -> Option<f64> {
 
 /// A copy of a problem with each point set and the weights scaled by powers of two so that
 /// their largest magnitudes lie in `[1, 2)`: every moment is then far from overflow and
-/// underflow, and the scaling is exact.
+/// underflow, and the scaling is exact (scaling the weights changes nothing).
 struct Rescaled {
+    /// `src · kx`, `dst · ky`.
     src: Vec<f64>,
     dst: Vec<f64>,
     weights: Option<Vec<f64>>,
-    units: Units,
+    kx: f64,
+    ky: f64,
 }
 
 impl Rescaled {
@@ -270,7 +251,22 @@ impl Rescaled {
             src: scaled(p.src, kx),
             dst: scaled(p.dst, ky),
             weights,
-            units: Units { kx, ky },
+            kx,
+            ky,
+        })
+    }
+
+    /// A fit of the copy in the caller's units, if finite there.
+    fn to_caller(&self, fit: Fit) -> Option<Fit> {
+        let sim3 = Sim3 {
+            scale: fit.sim3.scale * self.kx / self.ky,
+            rotation: fit.sim3.rotation,
+            translation: fit.sim3.translation / self.ky,
+        };
+        sim3.is_finite().then_some(Fit {
+            sim3,
+            ok: fit.ok,
+            rms: fit.rms / self.ky,
         })
     }
 
@@ -290,11 +286,6 @@ pub fn fit_one<T: Real, W: Real>(
     parallel: bool,
     index: usize,
 ) -> Result<Fit, GeomError> {
-    let degenerate = || Fit {
-        sim3: Sim3::identity(),
-        ok: false,
-        rms: rms_of(p, &Sim3::identity()),
-    };
     let (x0, y0) = p.xy(0);
     let s = chunked(p.n(), parallel, |lo, hi| p.sums(&x0, &y0, lo, hi), add_sums);
     if s.in_range(&x0, &y0) {
@@ -304,45 +295,62 @@ pub fn fit_one<T: Real, W: Real>(
                 format!("negative values in batch element {index}"),
             ));
         }
-        match fit_from_sums(p, &s, with_scale, parallel, T::EPS, Units::ONE) {
-            None => return Ok(degenerate()),
+        match fit_from_sums(p, &s, with_scale, parallel, T::EPS) {
+            None => return Ok(degenerate(p)),
             Some(fit) if fit.rms.is_finite() => return Ok(fit),
             Some(_) => {} // a far point of tiny weight overflowed the residual pass
         }
     }
-    // Extreme magnitudes, degenerate or invalid input: refit the rescaled copy (which
-    // validates the values).
+    fit_rescaled(p, with_scale, parallel, index)
+}
+
+/// [`fit_one`] for extreme magnitudes, degenerate or invalid input: the fit of the
+/// rescaled copy (which validates the values), in the caller's units.
+#[cold]
+fn fit_rescaled<T: Real, W: Real>(
+    p: &Problem<'_, T, W>,
+    with_scale: bool,
+    parallel: bool,
+    index: usize,
+) -> Result<Fit, GeomError> {
     let copy = Rescaled::new(p, index)?;
     let q = copy.problem();
     let (x0, y0) = q.xy(0);
     let s = chunked(q.n(), parallel, |lo, hi| q.sums(&x0, &y0, lo, hi), add_sums);
-    Ok(fit_from_sums(&q, &s, with_scale, parallel, T::EPS, copy.units).unwrap_or_else(degenerate))
+    let fit = fit_from_sums(&q, &s, with_scale, parallel, T::EPS);
+    Ok(fit
+        .and_then(|f| copy.to_caller(f))
+        .unwrap_or_else(|| degenerate(p)))
 }
 
-/// The fit of `p` (points in `units`) from its sums, in the caller's units; `None` if the
-/// problem is degenerate.
+/// The identity, flagged, with its RMS residual.
+fn degenerate<T: Real, W: Real>(p: &Problem<'_, T, W>) -> Fit {
+    Fit {
+        sim3: Sim3::identity(),
+        ok: false,
+        rms: rms_of(p, &Sim3::identity()),
+    }
+}
+
+/// The fit of `p` from its sums (`eps`: the input's rounding); `None` if the problem is
+/// degenerate.
 fn fit_from_sums<T: Real, W: Real>(
     p: &Problem<'_, T, W>,
     s: &Sums,
     with_scale: bool,
     parallel: bool,
     eps: f64,
-    units: Units,
 ) -> Option<Fit> {
     if !(s.w > 0.0) {
         return None;
     }
     let (x0, y0) = p.xy(0);
-    let (f, msr) = solve(s, &x0, &y0, with_scale, eps, p.n())?;
-    let sim3 = units.to_caller(&f);
-    if !sim3.is_finite() {
-        return None;
-    }
+    let (sim3, msr) = solve(s, &x0, &y0, with_scale, eps, p.n())?;
     let msr = msr.unwrap_or_else(|| {
         let sq = chunked(
             p.n(),
             parallel,
-            |lo, hi| p.sq_residual(&f, lo, hi),
+            |lo, hi| p.sq_residual(&sim3, lo, hi),
             |a, b| a + b,
         );
         sq.max(0.0) / s.w
@@ -350,7 +358,7 @@ fn fit_from_sums<T: Real, W: Real>(
     Some(Fit {
         sim3,
         ok: true,
-        rms: msr.sqrt() / units.ky,
+        rms: msr.sqrt(),
     })
 }
 
@@ -375,8 +383,8 @@ fn rms_of<T: Real, W: Real>(p: &Problem<'_, T, W>, f: &Sim3) -> f64 {
     largest * (sq / if unit { n as f64 } else { total }).sqrt()
 }
 
-/// The closed-form solution from the shifted sums (the caller checks that it is finite),
-/// or `None` if degenerate, with the weighted mean squared residual
+/// The closed-form solution from the shifted sums, or `None` if degenerate (or not
+/// finite), with the weighted mean squared residual
 /// `σ²_dst − 2 s tr(Rᵀ Σ) σ_dst σ_src + s² σ²_src` (Σ the normalised covariance) when it is
 /// large enough (> 1e-8 σ²_dst) for that difference to be accurate; else the caller
 /// measures it.
@@ -426,7 +434,7 @@ fn solve(
     };
     let msr = vy - 2.0 * scale * sol.trace * rx * ry + scale * scale * vx;
     let msr = (msr > 1e-8 * vy).then_some(msr);
-    Some((sim3, msr))
+    sim3.is_finite().then_some((sim3, msr))
 }
 
 /// Validate the flat shapes of a batch: src/dst (b, n, 3), weights (b, n).
