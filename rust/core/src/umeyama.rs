@@ -2,13 +2,14 @@
 //!
 //! Per problem: weighted centroids and covariance with the same normalised weights, all
 //! accumulated in f64 in fixed-size chunks summed in order (results do not depend on the
-//! thread count). Each point set is normalised by its centroid and RMS radius before the
-//! rotation is solved: `Σ = cov(dst, src) / (σ_dst σ_src) = U D Vᵀ`, `R = U S Vᵀ` with
+//! thread count). Each point set is normalised by its centroid and RMS radius σ before the
+//! rotation is solved — `Σ = cov(dst, src) / (σ_dst σ_src) = U D Vᵀ`, with `σ_dst σ_src`
+//! rounded to a power of two so that the scaling is exact — then `R = U S Vᵀ` with
 //! `S = diag(1, 1, sign(det U·det V))` (reflection fix on the smallest singular value,
-//! computed as in [`crate::rot3`]), `s = tr(D S) σ_dst / σ_src`, `t = μ_dst − s R μ_src`.
-//! Moments too large or too small for f64 products (coordinates beyond ~1e±90) are
-//! recomputed on a copy of the problem rescaled by powers of two (exact), so the fit is
-//! exact at any magnitude of the input.
+//! computed as in [`crate::rot3`]), `s = tr(D S) σ_dst σ_src / σ²_src`,
+//! `t = μ_dst − s R μ_src`. Moments too large or too small for f64 products (spreads or
+//! coordinates beyond ~1e±90) are recomputed on a copy of the problem rescaled by powers
+//! of two (exact), so the fit is exact at any magnitude of the input.
 //!
 //! A problem is *degenerate* (`ok = false`, identity transform returned) when its weights
 //! sum to zero, when the weighted source or destination points coincide, or when the
@@ -195,8 +196,8 @@ fn add_sums(mut a: Sums, b: Sums) -> Sums {
     a
 }
 
-/// The power of two `2⁻ᵉ` that brings `max |v|` into `[1, 2)` (1 if all are zero), or
-/// `None` if a value is not finite.
+/// The power of two that brings `max |v|` into `[1, 2)` (1 if all are zero), or `None`
+/// if a value is not finite.
 fn normalising_power<T: Real>(v: &[T]) -> Option<f64> {
     let mut max: f64 = 0.0;
     for x in v {
@@ -206,12 +207,21 @@ fn normalising_power<T: Real>(v: &[T]) -> Option<f64> {
         }
         max = max.max(x);
     }
-    if max == 0.0 {
-        return Some(1.0);
-    }
-    // The binary exponent of `max`, kept where `2⁻ᵉ` is a normal f64.
-    let e = (((max.to_bits() >> 52) & 0x7ff) as i64 - 1023).clamp(-1022, 1022);
-    Some(f64::from_bits(((1023 - e) as u64) << 52))
+    Some(if max == 0.0 {
+        1.0
+    } else {
+        pow2(-exponent(max))
+    })
+}
+
+/// The binary exponent `e` of a positive finite `x`: `2ᵉ ≤ x < 2ᵉ⁺¹` (−1023 if subnormal).
+fn exponent(x: f64) -> i64 {
+    ((x.to_bits() >> 52) & 0x7ff) as i64 - 1023
+}
+
+/// `2ᵉ`, with `e` clamped to the normal range `[-1022, 1023]`.
+fn pow2(e: i64) -> f64 {
+    f64::from_bits(((e.clamp(-1022, 1023) + 1023) as u64) << 52)
 }
 
 /// A copy of a problem with each point set and the weights scaled by powers of two so that
@@ -384,10 +394,9 @@ fn rms_of<T: Real, W: Real>(p: &Problem<'_, T, W>, f: &Sim3) -> f64 {
 }
 
 /// The closed-form solution from the shifted sums, or `None` if degenerate (or not
-/// finite), with the weighted mean squared residual
-/// `σ²_dst − 2 s tr(Rᵀ Σ) σ_dst σ_src + s² σ²_src` (Σ the normalised covariance) when it is
-/// large enough (> 1e-8 σ²_dst) for that difference to be accurate; else the caller
-/// measures it.
+/// finite), with the weighted mean squared residual `σ²_dst − 2 s tr(Rᵀ Σ) + s² σ²_src`
+/// (Σ the covariance) when it is large enough (> 1e-8 σ²_dst) for that difference to be
+/// accurate; else the caller measures it.
 fn solve(
     s: &Sums,
     x0: &[f64; 3],
@@ -411,28 +420,30 @@ fn solve(
     if coincident(vx, &mx) || coincident(vy, &my) {
         return None;
     }
-    let (rx, ry) = (vx.sqrt(), vy.sqrt());
-    // The covariance of the normalised point sets ((p − μ) / RMS radius): entries in [-1, 1].
-    let norm = 1.0 / (ry * rx);
+    // The covariance of the point sets normalised by their RMS radii, rounded to powers of
+    // two (exact, no division): entries of order 1, so `ΣᵀΣ` neither over- nor underflows.
+    let e = ((exponent(vx) + exponent(vy)) / 2).clamp(-1022, 1022); // ≈ log₂(σ_src σ_dst)
+    let norm = pow2(-e);
     let cov = Matrix3::from_fn(|r, c| (s.sxy[r][c] / w - dy[r] * dx[c]) * norm);
     if !cov.iter().all(|x| x.is_finite()) {
         return None;
     }
     let sol = procrustes(&cov)?;
     // Rank < 2: rounding of coordinates far from the centroid bounds the noise floor.
-    let rel = 1.0 + (mx.norm() / rx).max(my.norm() / ry);
+    let rel = 1.0 + (mx.norm() / vx.sqrt()).max(my.norm() / vy.sqrt());
     if !(sol.sigma[1] > tol * rel * sol.sigma[0]) {
         return None;
     }
     let rotation = sol.rotation;
-    let scale = if with_scale { sol.trace * ry / rx } else { 1.0 };
+    let trace = sol.trace * pow2(e); // tr(DS) of the unnormalised covariance
+    let scale = if with_scale { trace / vx } else { 1.0 };
     let translation = my - rotation * mx * scale;
     let sim3 = Sim3 {
         scale,
         rotation,
         translation,
     };
-    let msr = vy - 2.0 * scale * sol.trace * rx * ry + scale * scale * vx;
+    let msr = vy - 2.0 * scale * trace + scale * scale * vx;
     let msr = (msr > 1e-8 * vy).then_some(msr);
     sim3.is_finite().then_some((sim3, msr))
 }
