@@ -82,44 +82,12 @@ impl<T: Real, W: Real> Problem<'_, T, W> {
     }
 
     fn sums(&self, x0: &[f64; 3], y0: &[f64; 3], lo: usize, hi: usize) -> Sums {
+        let (src, dst) = (&self.src[3 * lo..3 * hi], &self.dst[3 * lo..3 * hi]);
         match self.weights {
-            None => self.sums_with(x0, y0, lo, hi, |_| 1.0),
-            Some(w) => self.sums_with(x0, y0, lo, hi, |i| w[i].to_f64()),
+            None => sums_of(x0, y0, src, dst, std::iter::repeat(1.0)),
+            Some(w) => sums_of(x0, y0, src, dst, w[lo..hi].iter().map(|x| x.to_f64())),
         }
     }
-
-    #[inline(always)]
-    fn sums_with(
-        &self,
-        x0: &[f64; 3],
-        y0: &[f64; 3],
-        lo: usize,
-        hi: usize,
-        wf: impl Fn(usize) -> f64,
-    ) -> Sums {
-        let mut a = Sums::default();
-        for i in lo..hi {
-            let w = wf(i);
-            let (x, y) = self.xy(i);
-            let dx = [x[0] - x0[0], x[1] - x0[1], x[2] - x0[2]];
-            let dy = [y[0] - y0[0], y[1] - y0[1], y[2] - y0[2]];
-            a.negative_weight |= w < 0.0;
-            a.w += w;
-            for r in 0..3 {
-                let (wx, wy) = (w * dx[r], w * dy[r]);
-                a.sx[r] += wx;
-                a.sy[r] += wy;
-                for c in 0..3 {
-                    a.sxy[r][c] += wy * dx[c];
-                }
-            }
-            // One loop-carried add per accumulator (not three): shorter dependency chains.
-            a.sxx += w * (dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]);
-            a.syy += w * (dy[0] * dy[0] + dy[1] * dy[1] + dy[2] * dy[2]);
-        }
-        a
-    }
-
     /// `Σ wᵢ |dstᵢ − f(srcᵢ)|²` over `lo..hi`.
     fn sq_residual(&self, f: &Sim3, lo: usize, hi: usize) -> f64 {
         match self.weights {
@@ -144,6 +112,38 @@ impl<T: Real, W: Real> Problem<'_, T, W> {
         }
         acc
     }
+}
+
+/// The [`Sums`] of points `src`, `dst` (flat (m, 3)) with `weights` (m), shifted by `x0`,
+/// `y0`. Iterators, not indices: no bounds check (and no panic path) in the loop, so the
+/// accumulators stay in registers.
+#[inline(always)]
+fn sums_of<T: Real>(
+    x0: &[f64; 3],
+    y0: &[f64; 3],
+    src: &[T],
+    dst: &[T],
+    weights: impl Iterator<Item = f64>,
+) -> Sums {
+    let mut a = Sums::default();
+    for ((s, d), w) in src.chunks_exact(3).zip(dst.chunks_exact(3)).zip(weights) {
+        let dx = [0, 1, 2].map(|c| s[c].to_f64() - x0[c]);
+        let dy = [0, 1, 2].map(|c| d[c].to_f64() - y0[c]);
+        a.negative_weight |= w < 0.0;
+        a.w += w;
+        for r in 0..3 {
+            let (wx, wy) = (w * dx[r], w * dy[r]);
+            a.sx[r] += wx;
+            a.sy[r] += wy;
+            for c in 0..3 {
+                a.sxy[r][c] += wy * dx[c];
+            }
+        }
+        // One loop-carried add per accumulator (not three): shorter dependency chains.
+        a.sxx += w * (dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]);
+        a.syy += w * (dy[0] * dy[0] + dy[1] * dy[1] + dy[2] * dy[2]);
+    }
+    a
 }
 
 /// Sum `f(lo, hi)` over the fixed chunks of `0..n`, in order (parallel map if asked).
@@ -296,41 +296,74 @@ pub fn fit_one<T: Real, W: Real>(
     parallel: bool,
     index: usize,
 ) -> Result<Fit, GeomError> {
-    let (x0, y0) = p.xy(0);
-    let s = chunked(p.n(), parallel, |lo, hi| p.sums(&x0, &y0, lo, hi), add_sums);
-    if s.in_range(&x0, &y0) {
-        if s.negative_weight {
-            return Err(GeomError::value(
-                "weights",
-                format!("negative values in batch element {index}"),
-            ));
-        }
-        match fit_from_sums(p, &s, with_scale, parallel, T::EPS) {
-            None => return Ok(degenerate(p)),
-            Some(fit) if fit.rms.is_finite() => return Ok(fit),
-            Some(_) => {} // a far point of tiny weight overflowed the residual pass
-        }
-    }
-    fit_rescaled(p, with_scale, parallel, index)
+    fit(p, with_scale, parallel, index, T::EPS, false)
 }
 
-/// [`fit_one`] for extreme magnitudes, degenerate or invalid input: the fit of the
-/// rescaled copy (which validates the values), in the caller's units.
+/// [`fit_one`] with the input's rounding `eps`; `rescaled`: `p` is already the rescaled
+/// copy of the caller's problem (its fit is then in the copy's units).
+fn fit<T: Real, W: Real>(
+    p: &Problem<'_, T, W>,
+    with_scale: bool,
+    parallel: bool,
+    index: usize,
+    eps: f64,
+    rescaled: bool,
+) -> Result<Fit, GeomError> {
+    let n = p.n();
+    let (x0, y0) = p.xy(0);
+    let s = chunked(n, parallel, |lo, hi| p.sums(&x0, &y0, lo, hi), add_sums);
+    if !(rescaled || s.in_range(&x0, &y0)) {
+        return fit_rescaled(p, with_scale, parallel, index, eps);
+    }
+    if s.negative_weight {
+        return Err(GeomError::value(
+            "weights",
+            format!("negative values in batch element {index}"),
+        ));
+    }
+    let solved = if s.w > 0.0 {
+        solve(&s, &x0, &y0, with_scale, eps, n)
+    } else {
+        None
+    };
+    let Some((sim3, msr)) = solved else {
+        return Ok(degenerate(p));
+    };
+    let msr = msr.unwrap_or_else(|| {
+        let sq = chunked(
+            n,
+            parallel,
+            |lo, hi| p.sq_residual(&sim3, lo, hi),
+            |a, b| a + b,
+        );
+        sq.max(0.0) / s.w
+    });
+    let rms = msr.sqrt();
+    if !(rms.is_finite() || rescaled) {
+        // Only a far point of tiny weight can overflow the residual pass.
+        return fit_rescaled(p, with_scale, parallel, index, eps);
+    }
+    Ok(Fit {
+        sim3,
+        ok: true,
+        rms,
+    })
+}
+
+/// [`fit`] for extreme magnitudes, degenerate or invalid input: the fit of the rescaled
+/// copy (which validates the values), in the caller's units.
 #[cold]
 fn fit_rescaled<T: Real, W: Real>(
     p: &Problem<'_, T, W>,
     with_scale: bool,
     parallel: bool,
     index: usize,
+    eps: f64,
 ) -> Result<Fit, GeomError> {
     let copy = Rescaled::new(p, index)?;
-    let q = copy.problem();
-    let (x0, y0) = q.xy(0);
-    let s = chunked(q.n(), parallel, |lo, hi| q.sums(&x0, &y0, lo, hi), add_sums);
-    let fit = fit_from_sums(&q, &s, with_scale, parallel, T::EPS);
-    Ok(fit
-        .and_then(|f| copy.to_caller(f))
-        .unwrap_or_else(|| degenerate(p)))
+    let fit = fit(&copy.problem(), with_scale, parallel, index, eps, true)?;
+    let back = if fit.ok { copy.to_caller(fit) } else { None };
+    Ok(back.unwrap_or_else(|| degenerate(p)))
 }
 
 /// The identity, flagged, with its RMS residual.
@@ -340,36 +373,6 @@ fn degenerate<T: Real, W: Real>(p: &Problem<'_, T, W>) -> Fit {
         ok: false,
         rms: rms_of(p, &Sim3::identity()),
     }
-}
-
-/// The fit of `p` from its sums (`eps`: the input's rounding); `None` if the problem is
-/// degenerate.
-fn fit_from_sums<T: Real, W: Real>(
-    p: &Problem<'_, T, W>,
-    s: &Sums,
-    with_scale: bool,
-    parallel: bool,
-    eps: f64,
-) -> Option<Fit> {
-    if !(s.w > 0.0) {
-        return None;
-    }
-    let (x0, y0) = p.xy(0);
-    let (sim3, msr) = solve(s, &x0, &y0, with_scale, eps, p.n())?;
-    let msr = msr.unwrap_or_else(|| {
-        let sq = chunked(
-            p.n(),
-            parallel,
-            |lo, hi| p.sq_residual(&sim3, lo, hi),
-            |a, b| a + b,
-        );
-        sq.max(0.0) / s.w
-    });
-    Some(Fit {
-        sim3,
-        ok: true,
-        rms: msr.sqrt(),
-    })
 }
 
 /// `sqrt(Σ wᵢ |dstᵢ − f(srcᵢ)|² / Σ wᵢ)` (unit weights if they sum to zero), computed
