@@ -361,3 +361,19 @@ def test_killed_anywhere_and_rerun_ends_complete_and_equal(checkpoint, tmp_path)
             for key, value in expected[video.stem].items():
                 np.testing.assert_array_equal(got[key], value, err_msg=f"kill {k}, {video.name}: {key}")
     assert partial_folders >= 2  # kills landed while outputs were being written, not only between videos
+
+
+
+# ---- #25: the embedded model says what it is -------------------------------------------------
+def test_the_embedded_model_says_once_that_it_is_a_demo_model(capsys, checkpoint, same_stems, tmp_path):
+    from d4rt.pipeline import reconstruct
+    from d4rt.weights import EmbeddedModelWarning
+
+    code, err = _run(capsys, "reconstruct", same_stems[0], "-o", tmp_path / "a", *FAST)
+    notes = [line for line in err.splitlines() if "demo model" in line]
+    assert code == 0 and len(notes) == 1 and notes[0].startswith("d4rt: warning: the embedded model")
+    assert "--model opend4rt-48" in notes[0]
+    code, err = _run(capsys, "reconstruct", same_stems[0], "-o", tmp_path / "b", "--model", checkpoint, *FAST)
+    assert code == 0 and "demo model" not in err
+    with pytest.warns(EmbeddedModelWarning, match='model="opend4rt-48"'):
+        reconstruct(pattern_video(0), maps=False, progress=False)

@@ -154,10 +154,19 @@ def reconstruct_to(args, video_path, output, model=None, record=None) -> dict:
                          depth_dtype="float16" if args.depth_float16 else "float32")
 
 
+def _note_embedded_model(args) -> None:
+    """One warning line when a user's video runs through the embedded demo model."""
+    from d4rt.weights import EMBEDDED_MODEL_NOTE, EmbeddedModelWarning
+
+    if args.model is None:
+        warnings.warn(EMBEDDED_MODEL_NOTE, EmbeddedModelWarning, stacklevel=2)
+
+
 def cmd_reconstruct(args) -> int:
     from d4rt import batch
     from d4rt.io import folders
 
+    _note_embedded_model(args)
     if not batch.is_many(args.video):
         with folders.claim(args.output):
             written = reconstruct_to(args, args.video[0], args.output)
@@ -198,6 +207,7 @@ def cmd_track(args) -> int:
 
     if args.points is None and not args.all:
         raise ValueError("give --points 't,x,y;...' (or a points file) or --all")
+    _note_embedded_model(args)
     with folders.claim(args.output) as out:
         return _track_to(args, out)
 

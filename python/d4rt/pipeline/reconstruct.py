@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import PurePath
 
 import numpy as np
@@ -14,6 +15,7 @@ from d4rt.pipeline.maps import DEFAULT_OUTPUTS, check_outputs
 from d4rt.pipeline.scene import DEFAULT_MEMORY_BUDGET, Scene
 from d4rt.pipeline.tracking import validate_points_txy
 from d4rt.types import Reconstruction, Tracks
+from d4rt.weights import EMBEDDED_MODEL_NOTE, EmbeddedModelWarning
 
 
 def _chunking(config, chunk_length, overlap) -> tuple[int, int]:
@@ -35,8 +37,11 @@ def prepare_model(model, device, autocast):
     """(model on its device, autocast flag): ``model`` None or a name or path is loaded by
     ``d4rt.load_model`` (None: the embedded default) on ``device`` (None: CUDA if available);
     ``device`` None keeps a given model where it is; ``autocast`` None picks bf16 where the
-    device runs it fast (d4rt.device.default_autocast)."""
+    device runs it fast (d4rt.device.default_autocast). The embedded default says, once, that
+    it is a demo model (:class:`d4rt.weights.EmbeddedModelWarning`)."""
     target = resolve_device(device) if device is not None else None  # validated up front
+    if model is None:
+        warnings.warn(EMBEDDED_MODEL_NOTE, EmbeddedModelWarning, stacklevel=3)
     if model is None or isinstance(model, (str, PurePath)):
         model = load_model(model, device=target)
     elif target is not None and hasattr(model, "to"):

@@ -8,3 +8,12 @@ the training log and the exact command that produced it.
 from pathlib import Path
 
 DEFAULT_DIR = Path(__file__).resolve().parent / "default"
+
+
+class EmbeddedModelWarning(UserWarning):
+    """The embedded default is a small demo model: said once when it runs on a user's video."""
+
+
+EMBEDDED_MODEL_NOTE = ("the embedded model is a small demo model trained on synthetic scenes, not meant for "
+                       "real videos: for real results use released weights, model=\"opend4rt-48\" "
+                       "(command line: --model opend4rt-48; see `d4rt weights list`)")
