@@ -101,6 +101,15 @@ def _add_reconstruct_options(p: argparse.ArgumentParser, many: bool = False) -> 
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+def _video_model(args, device):
+    """The model of ``--model`` for a user's video; the embedded demo model says what it is."""
+    from d4rt.weights import EMBEDDED_MODEL_NOTE, EmbeddedModelWarning
+
+    if args.model is None:
+        warnings.warn(EMBEDDED_MODEL_NOTE, EmbeddedModelWarning, stacklevel=2)
+    return load_model(args.model, device=device)
+
+
 def _reconstruct(args, points=None, *, video_path=None, model=None, maps: bool = True):
     """Read the video, check ``points`` (N,3) against it, then reconstruct (cameras and a
     tracker only when ``maps`` is False)."""
@@ -112,7 +121,7 @@ def _reconstruct(args, points=None, *, video_path=None, model=None, maps: bool =
     if points is not None:
         validate_points_txy(points, *video.shape[:3])
     if model is None:
-        model = load_model(args.model, device=args.device)
+        model = _video_model(args, args.device)
     options = {"outputs": args.outputs} if args.outputs else {}
     rec = reconstruct(video, model, resolution=args.resolution, reference=args.reference,
                       chunk_length=args.chunk_length, overlap=args.overlap, batch_size=args.batch_size,
@@ -154,25 +163,16 @@ def reconstruct_to(args, video_path, output, model=None, record=None) -> dict:
                          depth_dtype="float16" if args.depth_float16 else "float32")
 
 
-def _note_embedded_model(args) -> None:
-    """One warning line when a user's video runs through the embedded demo model."""
-    from d4rt.weights import EMBEDDED_MODEL_NOTE, EmbeddedModelWarning
-
-    if args.model is None:
-        warnings.warn(EMBEDDED_MODEL_NOTE, EmbeddedModelWarning, stacklevel=2)
-
-
 def cmd_reconstruct(args) -> int:
     from d4rt import batch
     from d4rt.io import folders
 
-    _note_embedded_model(args)
     if not batch.is_many(args.video):
         with folders.claim(args.output):
             written = reconstruct_to(args, args.video[0], args.output)
         print(f"wrote {len(written)} outputs to {args.output}")
         return 0
-    outcomes = batch.run(args.video, args.output, lambda device: load_model(args.model, device=device),
+    outcomes = batch.run(args.video, args.output, lambda device: _video_model(args, device),
                          lambda video, folder, model, record: reconstruct_to(args, video, folder, model, record),
                          options=result_options(args), progress=not args.quiet)
     if batch.world()[0] == 0:
@@ -207,7 +207,6 @@ def cmd_track(args) -> int:
 
     if args.points is None and not args.all:
         raise ValueError("give --points 't,x,y;...' (or a points file) or --all")
-    _note_embedded_model(args)
     with folders.claim(args.output) as out:
         return _track_to(args, out)
 
