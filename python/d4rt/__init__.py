@@ -23,6 +23,8 @@ _LAZY = {
     "load_model": "d4rt.model",
     "reconstruct": "d4rt.pipeline",
     "track": "d4rt.pipeline",
+    "stream": "d4rt.pipeline.stream",
+    "StreamStep": "d4rt.pipeline.stream",
     "Tracks": "d4rt.types",
     "Reconstruction": "d4rt.types",
     "set_num_threads": "d4rt.threads",

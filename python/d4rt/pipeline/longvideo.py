@@ -58,52 +58,78 @@ class Alignment:
     loop_closure: dict | None = None
 
 
+class ChunkChain:
+    """Chunks aligned one after another, each to the one before: the state of the long-video
+    alignment that a stream keeps (the previous chunk, encoded, and the running Sim(3) into
+    chunk 0's frame). ``add`` a chunk's encoding and frame range [start, stop) in order."""
+
+    def __init__(self, model, options):
+        self.model, self.options = model, options
+        self.pairwise: list[tuple[tuple[float, np.ndarray, np.ndarray], float]] = []  # (Sim(3), relative rms)
+        self.chained: tuple[float, np.ndarray, np.ndarray] = (1.0, np.eye(3), np.zeros(3))  # the last chunk's
+        self.aligned = True  # every chunk so far aligned to the one before
+        self._previous = None  # (encoded, start, stop, correction) of the last chunk added
+
+    def add(self, encoded, start: int, stop: int, intrinsics: np.ndarray | None = None):
+        """(cameras with its first frame as world, their LensSamples) of the chunk of frames
+        [start, stop), aligned on the frames it shares with the chunk added before (its Sim(3)
+        into chunk 0's frame is then ``chained``); ``intrinsics`` (stop−start,3,3): known."""
+        model, options = self.model, self.options
+        cams, samples = fit_cameras(model, encoded, reference=0, intrinsics=intrinsics, **options.pose_options)
+        if self._previous is not None:
+            before, a, b, correction = self._previous
+            shared = range(start - a, b - a)
+            there = (*loops.grid_points(model, before, shared, options, correction),
+                     _still(model, before, shared, options))
+            here = (*loops.grid_points(model, encoded, range(b - start), options, cams.correction),
+                    _still(model, encoded, range(b - start), options))
+            keep = there[2] & here[2]
+            fit = geometry.align_chunks(there[0][keep], here[0][keep], there[1][keep], here[1][keep],
+                                        keep_ratio=options.keep_ratio)
+            k = len(self.pairwise) + 1
+            if not bool(np.asarray(fit.ok)):
+                warnings.warn(f"chunk {k} could not be aligned to chunk {k - 1} (degenerate overlap); "
+                              f"the cameras of chunks >= {k} are flagged", stacklevel=3)
+            sim3 = float(np.asarray(fit.scale)), np.asarray(fit.rotation), np.asarray(fit.translation)
+            self.pairwise.append((sim3, loops.relative_rms(fit, there[0][keep])))
+            self.aligned = self.aligned and bool(np.asarray(fit.ok))
+            self.chained = _compose(self.chained, sim3)
+        self._previous = (encoded, start, stop, cams.correction)
+        return cams, samples
+
+
 def align(scene) -> Alignment:
     """Cameras of each chunk of ``scene`` (a :class:`d4rt.pipeline.scene.Scene`) with its
-    first frame as world, consecutive chunks aligned on the points of their shared frames,
-    chained into chunk 0's frame (with ``loop_closure``: then optimised over a pose graph
-    with the revisits found, :mod:`d4rt.pipeline.loops`) and moved to the camera of the
-    reference frame. A frame's camera comes from the first chunk holding it; a lens model
-    is fitted on the camera grids of all frames together (:func:`with_intrinsics`). Known
-    intrinsics are each chunk's, its points moved onto them before the alignment."""
+    first frame as world, consecutive chunks aligned on the points of their shared frames
+    (:class:`ChunkChain`), chained into chunk 0's frame (with ``loop_closure``: then
+    optimised over a pose graph with the revisits found, :mod:`d4rt.pipeline.loops`) and
+    moved to the camera of the reference frame. A frame's camera comes from the first chunk
+    holding it; a lens model is fitted on the camera grids of all frames together
+    (:func:`with_intrinsics`). Known intrinsics are each chunk's, its points moved onto them
+    before the alignment."""
     num_frames, chunks, options, given = scene.num_frames, scene.chunks, scene.options, scene.given_intrinsics
     intrinsics = np.zeros((num_frames, 3, 3))
     local = np.zeros((num_frames, 4, 4))  # each frame's camera in its chunk's frame
     ok = np.zeros(num_frames, bool)
-    pairwise, corrections, descriptors, samples, aligned, handover = [], [], [], [], True, None
+    corrections, descriptors, samples, chained = [], [], [], []
     if options.loop_closure and not callable(getattr(scene.model, "describe_frames", None)):
         raise TypeError(f"loop_closure needs a model with describe_frames(encoded) -> (T, D) frame descriptors; "
                         f"{type(scene.model).__name__} has none")
+    chain = ChunkChain(scene.model, options)
     for k, (a, b) in enumerate(chunks):
         encoded = scene.chunk(k)
-        cams, chunk_samples = fit_cameras(scene.model, encoded, reference=0,
-                                          intrinsics=None if given is None else given[a:b], **options.pose_options)
+        cams, chunk_samples = chain.add(encoded, a, b, None if given is None else given[a:b])
         corrections.append(cams.correction)
-        if k > 0:
-            here = (*loops.grid_points(scene.model, encoded, range(handover[3] - a), options, cams.correction),
-                    _still(scene.model, encoded, range(handover[3] - a), options))
-            keep = handover[2] & here[2]
-            fit = geometry.align_chunks(handover[0][keep], here[0][keep], handover[1][keep], here[1][keep],
-                                        keep_ratio=options.keep_ratio)
-            if not bool(np.asarray(fit.ok)):
-                warnings.warn(f"chunk {k} could not be aligned to chunk {k - 1} (degenerate overlap); "
-                              f"the cameras of chunks >= {k} are flagged", stacklevel=2)
-            sim3 = float(np.asarray(fit.scale)), np.asarray(fit.rotation), np.asarray(fit.translation)
-            pairwise.append((sim3, loops.relative_rms(fit, handover[0][keep])))
-            aligned = aligned and bool(np.asarray(fit.ok))
+        chained.append(chain.chained)
         mine = _owned(chunks, k)
         intrinsics[mine], local[mine] = cams.intrinsics[mine - a], cams.cam_to_world[mine - a]
         samples.append(chunk_samples.frames(mine - a))
-        ok[mine] = cams.ok[mine - a] & aligned
+        ok[mine] = cams.ok[mine - a] & chain.aligned
         if options.loop_closure:
             descriptors.append(np.asarray(scene.model.describe_frames(encoded))[:b - a])
-        if k + 1 < len(chunks):
-            shared = range(chunks[k + 1][0] - a, b - a)
-            handover = (*loops.grid_points(scene.model, encoded, shared, options, cams.correction),
-                        _still(scene.model, encoded, shared, options), b)
-    chained, report = _chain([sim3 for sim3, _ in pairwise]), None
+    report = None
     if options.loop_closure:
-        chained, report = _close_loops(scene, chained, pairwise, descriptors, corrections, aligned)
+        chained, report = _close_loops(scene, chained, chain.pairwise, descriptors, corrections, chain.aligned)
     cam_to_world = np.zeros((num_frames, 4, 4))
     for k in range(len(chunks)):
         mine = _owned(chunks, k)
@@ -169,13 +195,11 @@ def _still(model, encoded, frames, options) -> np.ndarray:
     return weights.reshape(-1) >= 0.5
 
 
-def _chain(pairwise) -> list[tuple[float, np.ndarray, np.ndarray]]:
-    """Per-chunk (s, R, t) into chunk 0's frame from (s, R, t) mapping chunk k+1 into chunk k."""
-    if not pairwise:
-        return [(1.0, np.eye(3), np.zeros(3))]
-    chained = geometry.chain_sim3(*(np.array([p[i] for p in pairwise]) for i in range(3)))
-    return [(float(chained.scale[k]), np.asarray(chained.rotation[k]),
-             np.asarray(chained.translation[k])) for k in range(len(pairwise) + 1)]
+def _compose(first, then) -> tuple[float, np.ndarray, np.ndarray]:
+    """(s, R, t) of ``first`` ∘ ``then``, Sim(3)s as (s, R, t): the product the Rust chain
+    forms for each next chunk (chaining k transforms one at a time gives its same numbers)."""
+    chained = geometry.chain_sim3(*(np.array([first[i], then[i]]) for i in range(3)))
+    return float(chained.scale[2]), np.asarray(chained.rotation[2]), np.asarray(chained.translation[2])
 
 
 class ChunkedTracker(Tracker):

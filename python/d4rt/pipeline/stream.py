@@ -1,0 +1,336 @@
+"""Live video: ``d4rt.stream(source)`` reconstructs frames as they arrive, one chunk behind.
+
+The chunks are those of a finished video (:func:`d4rt.pipeline.longvideo.plan_chunks`):
+chunk k holds the L frames from k·(L − O); when the stream ends, a last chunk ends at its
+last frame (starting earlier, so it holds L frames), and a stream of at most L frames is
+one clip. So, for the same chunking, each answer equals ``d4rt.reconstruct`` of the
+finished video: chunk k's cameras are fitted with its first frame as world and aligned by
+Sim(3) to chunk k − 1 on their shared frames (:class:`~d4rt.pipeline.longvideo.ChunkChain`),
+its maps and tracks moved by the chained Sim(3) into the world of the reference frame.
+
+What is kept between chunks is bounded, however long the stream: the last L frames, the
+chunk before (encoded) and its Sim(3), the live tracks' seeds. Where a finished video needs
+its future, the stream says so: a shared lens (``camera_model`` with ``lens="shared"``) is
+fitted on the first chunk's frames and kept for the later ones; ``loop_closure`` is refused
+(its revisits are found among every chunk's frames, which a stream does not keep).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from d4rt import geometry
+from d4rt.geometry import invert_rigid
+from d4rt.io.video import MIN_SIDE
+from d4rt.pipeline.cameras import Cameras, with_intrinsics
+from d4rt.pipeline.decoding import encode_frames, require_finite
+from d4rt.pipeline.intrinsics import given_matrices
+from d4rt.pipeline.longvideo import ChunkChain
+from d4rt.pipeline.maps import FrameMaps, count_map_queries, decode_maps, map_grid, maps_bar, sample_colors
+from d4rt.pipeline.options import Options, make_options, takes_options
+from d4rt.pipeline.reconstruct import _chunking, encode, prepare_model
+from d4rt.pipeline.stream_tracks import ChunkView, DenseStreamTracks, PointTracks, TrackStep
+from d4rt.pipeline.tracking import check_size
+from d4rt.types import Reconstruction
+
+
+class StreamLagWarning(UserWarning):
+    """Compute fell behind a real-time source: frames were dropped (:mod:`d4rt.io.sources`)."""
+
+
+@dataclass
+class StreamStep:
+    """The answers for the frames one chunk adds, in the world of the reference frame.
+
+    frames (F,) the stream's frame indices answered (after ``stride``; consecutive, the
+    steps together cover every frame once); ``reconstruction`` their cameras and maps (a
+    :class:`~d4rt.types.Reconstruction` of F frames); ``tracks`` the given points' tracks
+    alive on these frames and ``dense_tracks`` those of every pixel (:class:`TrackStep`, or
+    None when not asked); ``chunk`` the chunk's index and ``chunk_frames`` its [start, stop);
+    ``arrived`` (F,) when each frame arrived and ``done`` when the step was ready
+    (``time.monotonic`` seconds): a frame's latency is ``done − arrived``.
+    """
+
+    frames: np.ndarray
+    reconstruction: Reconstruction
+    tracks: TrackStep | None
+    dense_tracks: TrackStep | None
+    chunk: int
+    chunk_frames: tuple[int, int]
+    arrived: np.ndarray
+    done: float
+
+
+class _Chunker:
+    """Frames in, chunks out: the last L frames (with their arrival times) and where the
+    next regular chunk starts; ``push`` returns a chunk when the frames of one are in,
+    ``close`` the last chunk (or the one clip of a short stream)."""
+
+    def __init__(self, length: int, overlap: int):
+        self.length, self.step = length, length - overlap
+        self.frames: deque = deque(maxlen=length)
+        self.arrived: deque = deque(maxlen=length)
+        self.count, self.next_start, self.emitted_stop = 0, 0, 0
+
+    def push(self, frame: np.ndarray, arrived: float):
+        self.frames.append(frame)
+        self.arrived.append(arrived)
+        self.count += 1
+        if self.count == self.next_start + self.length:
+            self.next_start += self.step
+            return self._emit()
+        return None
+
+    def close(self):
+        """The chunk ending at the last frame, if the chunks so far do not; None otherwise."""
+        if self.count > self.emitted_stop:
+            return self._emit()
+        return None
+
+    def _emit(self):
+        start = self.count - len(self.frames)
+        first = self.emitted_stop
+        self.emitted_stop = self.count
+        return start, first, np.stack(self.frames), np.array(self.arrived)
+
+
+class Streamer:
+    """The state of a stream between chunks (see the module): ``step(start, first, frames)``
+    answers a chunk of frames [start, start + len(frames)) whose new frames begin at
+    ``first``."""
+
+    def __init__(self, model, options: Options, video_size: tuple[int, int], points=None, dense=None,
+                 tracks_per_batch: int = 2048):
+        self.model, self.options, self.video_size = model, options, video_size
+        self.chain = ChunkChain(model, options)
+        self.grid = map_grid(video_size, options.resolution, getattr(model.config, "image_size", None))
+        self.points = None if points is None else PointTracks(points)
+        self.dense = None if dense is None else DenseStreamTracks(check_size(dense, "dense"), tracks_per_batch)
+        self.to_reference: np.ndarray | None = None
+        self.lens: Cameras | None = None  # the first chunk's cameras, whose shared lens later chunks keep
+        self.chunks = 0
+
+    def step(self, start: int, first: int, frames: np.ndarray) -> tuple[Reconstruction, TrackStep | None,
+                                                                          TrackStep | None]:
+        options, stop = self.options, start + len(frames)
+        new = np.arange(first, stop)
+        given = self._given(start, stop)
+        encoded = encode_frames(self.model, frames, autocast=options.autocast, patches=options.patches)
+        cams, samples = self.chain.add(encoded, start, stop, given)
+        cam_to_world = geometry.apply_sim3_to_poses(*self.chain.chained, cams.cam_to_world[new - start])
+        if self.to_reference is None:
+            self.to_reference = invert_rigid(cam_to_world[options.reference])
+        cam_to_world = self.to_reference @ cam_to_world
+        cameras = self._lens(Cameras(intrinsics=cams.intrinsics[new - start], world_to_cam=invert_rigid(cam_to_world),
+                                     cam_to_world=cam_to_world, ok=cams.ok[new - start] & self.chain.aligned),
+                             samples.frames(new - start))
+        decode_options = options.decode_options | ({} if given is None else {"correction": cams.correction})
+        maps = self._maps(encoded, frames, new - start, decode_options)
+        view = ChunkView(self.model, encoded, start, stop, first, self.chain.chained, self.to_reference,
+                         decode_options | {"progress": False}, cameras, self.video_size)
+        tracks = None if self.points is None else self.points.step(view)
+        dense = None if self.dense is None else self.dense.step(view)
+        self.chunks += 1
+        return self._record(maps, cameras, frames[new - start], given is not None), tracks, dense
+
+    def _given(self, start: int, stop: int) -> np.ndarray | None:
+        """Known intrinsics (stop−start,3,3) of frames [start, stop), or None."""
+        rows = self.options.intrinsics
+        if rows is None:
+            return None
+        if len(rows) > 1 and len(rows) < stop:
+            raise ValueError(f"intrinsics gives one K per frame for {len(rows)} frames; the stream reached frame "
+                             f"{stop - 1}: give one K for every frame")
+        return given_matrices(rows if len(rows) == 1 else rows[start:stop], stop - start, *self.video_size)
+
+    def _lens(self, cameras: Cameras, samples) -> Cameras:
+        """The new frames' intrinsics of the options' camera model: a pinhole's or a lens per
+        frame fitted now; a shared lens fitted on the first chunk and kept."""
+        options = self.options
+        if options.camera_model == "pinhole" or options.lens == "per_frame" or self.lens is None:
+            fitted = with_intrinsics(cameras, samples, options.camera_model, options.lens, options.square_pixels,
+                                     video_size=self.video_size)
+            if self.lens is None:
+                self.lens = fitted
+            return fitted
+        if self.lens.camera_model == "pinhole":  # the first chunk's lens was no lens: pinholes throughout
+            return with_intrinsics(cameras, samples, "pinhole", options.lens, video_size=self.video_size)
+        n = len(cameras.ok)
+        return replace(cameras, intrinsics=np.repeat(self.lens.intrinsics[:1], n, 0),
+                       distortion=np.repeat(self.lens.distortion[:1], n, 0), camera_model=self.lens.camera_model,
+                       ok=cameras.ok & bool(self.lens.ok[0]))
+
+    def _maps(self, encoded, frames, rows, decode_options) -> FrameMaps:
+        options = self.options
+        outputs = options.outputs if options.maps else ()
+        maps = FrameMaps.allocate(len(rows), self.grid, outputs)
+        if not outputs:
+            return maps
+        tolerance = options.map_tolerance if options.map_sampling == "adaptive" else None
+        total = count_map_queries(len(rows), self.grid, outputs)
+        with maps_bar(len(rows), self.grid, outputs, total, f"maps (chunk {self.chunks})", options.progress,
+                      adaptive=tolerance is not None) as bar:
+            decode_maps(self.model, encoded, maps, frames=rows, rows=range(len(rows)), reference=0,
+                        decode_options=decode_options, num_frames=len(frames), sim3=self.chain.chained, bar=bar,
+                        tolerance=tolerance, images=frames)
+        if maps.points is not None:
+            m = self.to_reference
+            r, t = m[:3, :3].astype(np.float32), m[:3, 3].astype(np.float32)
+            for row in maps.points:
+                row[...] = row @ r.T + t
+        return maps
+
+    def _record(self, maps: FrameMaps, cameras: Cameras, frames: np.ndarray, given: bool) -> Reconstruction:
+        require_finite("the stream's maps and cameras",
+                       {**{n: getattr(maps, n) for n in maps.outputs}, "intrinsics": cameras.intrinsics,
+                        "world_to_cam": cameras.world_to_cam, "distortion": cameras.distortion})
+        return Reconstruction(
+            depth=maps.depth, confidence=maps.confidence, normals=maps.normals, points=maps.points,
+            motion=maps.motion, colors=sample_colors(frames, self.grid) if self.options.maps else None,
+            intrinsics=cameras.intrinsics, world_to_cam=cameras.world_to_cam, camera_ok=cameras.ok,
+            reference=self.options.reference, video_size=self.video_size, grid=self.grid,
+            camera_model=cameras.camera_model, distortion=cameras.distortion,
+            metadata={"intrinsics": "given" if given else "estimated",
+                      **({} if cameras.camera_model == "pinhole" else {"lens": self.options.lens}),
+                      **({} if cameras.lens_rejected is None else {"lens_rejected": cameras.lens_rejected})})
+
+
+@takes_options()
+def stream(source, model=None, *, points=None, dense: tuple[int, int] | None = None, tracks_per_batch: int = 2048,
+           follow: bool = False, timeout: float = 10.0, realtime: bool | None = None, fps: float | None = None,
+           max_lag: int | None = None, options: Options | None = None, **changes) -> Iterator[StreamStep]:
+    """Reconstruct a video while it arrives: an iterator of :class:`StreamStep`, one per
+    chunk, each given as soon as the chunk's frames are in (see :mod:`d4rt.pipeline.stream`).
+
+    source: what :func:`d4rt.io.sources.open_source` opens — an iterable of (H,W,3) frames
+    (uint8, or float in [0, 1]), a video file, a folder of frames, or a URL / camera device
+    ffmpeg opens; ``follow``, ``timeout``, ``realtime``, ``fps`` and ``max_lag`` are its
+    (frames still being written; reading a live source at its pace, dropping the oldest
+    waiting frames past ``max_lag``).
+    model: as for :func:`d4rt.encode`.
+    points: (N,3) (t, x, y) query points (t the stream's frame, after ``stride``), tracked
+    from the chunk holding t on; dense: a (h, w) grid whose every pixel is tracked (paper
+    Algorithm 1, at most ``tracks_per_batch`` new tracks a round).
+    ``reference`` must be a frame of the first chunk; ``max_frames`` ends the stream there.
+    """
+    from d4rt.io.sources import open_source
+
+    options = make_options(stream, options, changes)
+    if options.loop_closure:
+        raise ValueError("loop_closure needs every chunk's frames (revisits are found among them), which a stream "
+                         "does not keep: reconstruct the recorded video with d4rt.reconstruct(..., loop_closure=True)")
+    if points is not None:
+        points = _check_points(points)
+    frames = open_source(source, follow=follow, timeout=timeout, realtime=realtime, fps=fps, max_lag=max_lag,
+                         stride=options.stride, max_frames=options.max_frames)
+    return _run(frames, model, options, points, dense, tracks_per_batch)
+
+
+def _run(frames, model, options: Options, points, dense, tracks_per_batch) -> Iterator[StreamStep]:
+    chunker = streamer = first_chunk = video_size = None
+    for index, frame in enumerate(frames):
+        if streamer is None:  # the first frame: the video's size, then the model
+            video_size = _check_size(frame)
+            if points is not None:
+                _check_points_inside(points, video_size)
+            model, options = _stream_model(model, options, video_size)
+            if frames.realtime and frames.max_lag is None:
+                frames.max_lag = options.chunk_length  # frames waiting past one chunk are dropped
+            chunker = _Chunker(options.chunk_length, options.overlap)
+            streamer = Streamer(model, options, video_size, points, dense, tracks_per_batch)
+        ready = chunker.push(_frame(frame, video_size, index), time.monotonic())
+        if first_chunk is not None:  # a frame after the first chunk: the stream is longer than one clip
+            yield _answer(streamer, first_chunk, frames)
+            first_chunk = None
+        if ready is not None and streamer.chunks == 0 and ready[0] == 0:
+            first_chunk = ready  # waits for one more frame: a stream of one chunk is one clip
+        elif ready is not None:
+            yield _answer(streamer, ready, frames)
+    if streamer is None:
+        raise ValueError(f"the stream {frames.name} gave no frame")
+    last = first_chunk or chunker.close()
+    if last is not None and streamer.chunks == 0:  # a stream of at most one clip: the finished clip's answers
+        yield _one_clip(last, model, options, points, dense, tracks_per_batch)
+    elif last is not None:
+        yield _answer(streamer, last, frames)
+
+
+def _stream_model(model, options: Options, video_size: tuple[int, int]):
+    """(model, options with autocast and the chunking resolved), the options checked against
+    the stream's frame size and the model's clip first."""
+    rows = options.intrinsics
+    given_matrices(rows if rows is None else rows[:1], 1, *video_size)  # out of range: before the model loads
+    model, autocast = prepare_model(model, options.device, options.autocast)
+    length, overlap = _chunking(model.config, options.chunk_length, options.overlap)
+    if options.reference >= length:
+        raise ValueError(f"reference must be a frame of the stream's first chunk, in [0, {length - 1}], "
+                         f"got {options.reference}")
+    return model, replace(options, autocast=autocast, chunk_length=length, overlap=overlap)
+
+
+def _answer(streamer: Streamer, chunk, source) -> StreamStep:
+    """The step of ``chunk``; one warning when ``source`` dropped frames meanwhile."""
+    lag = source.lag_report()
+    if lag:
+        warnings.warn(lag, StreamLagWarning, stacklevel=3)
+    start, first, frames, arrived = chunk
+    k = streamer.chunks
+    rec, tracks, dense = streamer.step(start, first, frames)
+    stop = start + len(frames)
+    return StreamStep(np.arange(first, stop), rec, tracks, dense, k, (start, stop), arrived[first - start:],
+                      time.monotonic())
+
+
+def _one_clip(chunk, model, options, points, dense, tracks_per_batch) -> StreamStep:
+    """The one step of a stream no longer than a chunk: the finished clip's answers."""
+    start, _, frames, arrived = chunk
+    if len(frames) < 2:
+        raise ValueError(f"a stream must have at least 2 frames, got {len(frames)}")
+    scene = encode(frames, model, options=replace(options, stride=1, max_frames=None))
+    rec = scene.reconstruct()
+    tracks = dense_tracks = None
+    if points is not None:  # the points of the stream's frames (those of later frames never start)
+        ids = np.flatnonzero(points[:, 0] < len(frames))
+        tracks = TrackStep(ids, scene.track(points[ids])) if len(ids) else None
+    if dense is not None:
+        found = scene.tracker().track_all(check_size(dense, "dense"), tracks_per_batch=tracks_per_batch,
+                                          world=True, progress=False)
+        dense_tracks = TrackStep(np.arange(len(found.tracks.queries)), found.tracks)
+    return StreamStep(np.arange(len(frames)), rec, tracks, dense_tracks, 0, (0, len(frames)), arrived,
+                      time.monotonic())
+
+
+def _check_points(points) -> np.ndarray:
+    pts = np.asarray(points, np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
+        raise ValueError(f"points must be a non-empty (N, 3) array of finite (t, x, y), got shape {pts.shape}")
+    if (pts[:, 0] != np.round(pts[:, 0])).any() or (pts[:, 0] < 0).any():
+        raise ValueError("points t must be integer frame indices >= 0 (frames of the stream)")
+    return pts
+
+
+def _check_points_inside(points: np.ndarray, video_size: tuple[int, int]) -> None:
+    height, width = video_size
+    x, y = points[:, 1], points[:, 2]
+    if (x < 0).any() or (x > width).any() or (y < 0).any() or (y > height).any():
+        raise ValueError(f"points (x, y) must lie inside the frame: 0 <= x <= {width}, 0 <= y <= {height}")
+
+
+def _check_size(frame: np.ndarray) -> tuple[int, int]:
+    if frame.ndim != 3 or frame.shape[2] != 3 or min(frame.shape[:2]) < MIN_SIDE:
+        raise ValueError(f"stream frames must be (H, W, 3) RGB, at least {MIN_SIDE} pixels a side, "
+                         f"got {frame.shape}")
+    return int(frame.shape[0]), int(frame.shape[1])
+
+
+def _frame(frame: np.ndarray, video_size: tuple[int, int], index: int) -> np.ndarray:
+    if frame.shape[:2] != video_size:
+        raise ValueError(f"stream frame {index} is {frame.shape[0]}x{frame.shape[1]}, the stream's frames are "
+                         f"{video_size[0]}x{video_size[1]}")
+    return frame
