@@ -119,8 +119,10 @@ MODEL_HELP = ("checkpoint folder, OpenD4RT checkpoint, known name (d4rt weights 
               "org/name (default: the embedded model)")
 
 
-def _add_reconstruct_options(p: argparse.ArgumentParser, many: bool = False) -> None:
-    if many:
+def _add_reconstruct_options(p: argparse.ArgumentParser, many: bool = False, source: str | None = None) -> None:
+    if source:
+        p.add_argument("video", metavar="SOURCE", help=source)
+    elif many:
         p.add_argument("video", nargs="+", help="video file (mp4, ...) or folder of frames; several videos, "
                        "folders of videos or .txt lists of them: one folder per video in OUT")
     else:
@@ -234,7 +236,7 @@ def result_options(args) -> dict:
     def json_value(v):
         return [json_value(x) for x in v] if isinstance(v, tuple) else v
 
-    return {name: json_value(getattr(args, name)) for name in RESULT_OPTIONS}
+    return {name: json_value(getattr(args, name)) for name in RESULT_OPTIONS if hasattr(args, name)}
 
 
 def reconstruct_to(args, video_path, output, model=None, record=None, *, options) -> dict:
@@ -272,6 +274,43 @@ def cmd_reconstruct(args) -> int:
     if batch.world()[0] == 0:
         print((Path(args.output) / "summary.txt").read_text(), end="")
     return int(any(o.status == "failed" for o in outcomes))
+
+
+def cmd_stream(args) -> int:
+    """``d4rt stream SOURCE -o OUT``: each chunk's outputs written as it is done (d4rt.io.stream_folder)."""
+    from d4rt.io import folders
+    from d4rt.io.stream_folder import StreamWriter
+    from d4rt.pipeline.stream import stream
+
+    options = reconstruct_options(args)
+    with folders.claim(args.output):
+        writer = StreamWriter(args.output, {"source": str(args.video), "options": result_options(args)
+                                            | {"model": model_identity(args.model)}})
+        steps = stream(args.video, _video_model(args, args.device), points=args.points, dense=args.dense,
+                       follow=args.follow, timeout=args.timeout, realtime=args.realtime or None, fps=args.fps,
+                       max_lag=args.max_lag, options=options)
+        recording, path = (_live_view(args) if args.view else None), []
+        for step in steps:
+            writer.write(step)
+            if recording is not None:
+                from d4rt.viewer import log_reconstruction
+
+                path.extend(step.reconstruction.cam_to_world[:, :3, 3])
+                log_reconstruction(step.reconstruction, None if step.tracks is None else step.tracks.tracks,
+                                   recording=recording, first_frame=int(step.frames[0]), camera_path=np.array(path))
+            if not args.quiet:
+                latency = step.done - step.arrived
+                print(f"d4rt: chunk {step.chunk}: frames {step.frames[0]}-{step.frames[-1]}, latency "
+                      f"{latency.min():.1f}-{latency.max():.1f} s", file=sys.stderr, flush=True)
+        writer.finish()
+    print(f"wrote {writer.frames} frames in {writer.chunks} chunks to {args.output}")
+    return 0
+
+
+def _live_view(args):
+    from d4rt.viewer import open_recording
+
+    return open_recording(web=args.web)
 
 
 def cmd_weights(args) -> int:
@@ -454,6 +493,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--depth-float16", action="store_true",
                    help="store depth in reconstruction.npz as float16 (half the size)")
     p.set_defaults(func=cmd_reconstruct)
+
+    p = sub.add_parser("stream", help="live video: cameras, depth and tracks chunk by chunk while a video arrives "
+                       "(a file or folder still being written, an RTSP/HTTP URL, a camera) -> OUT folder")
+    _add_reconstruct_options(p, source="video file, folder of frames, or a URL / device ffmpeg opens "
+                                       "(rtsp://..., http://..., /dev/video0)")
+    p.add_argument("-o", "--output", required=True, help="output folder, written chunk by chunk")
+    p.add_argument("--points", type=_points, help="points to track, 't,x,y;t,x,y' (t: frame of the stream) or "
+                   "a .npy/.csv file of rows")
+    p.add_argument("--dense", type=_size, help="track every pixel of an HxW grid (Algorithm 1, chunk by chunk)")
+    p.add_argument("--follow", action="store_true",
+                   help="the file or folder is still being written: wait for new frames (a folder ends at a file "
+                        "named END, both after --timeout seconds without a new frame)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds without a new frame that end --follow "
+                   "(default 10)")
+    p.add_argument("--realtime", action="store_true",
+                   help="read a file at its own frame rate, as if live (URLs and devices always are)")
+    p.add_argument("--fps", type=float, help="resample an ffmpeg source to this frame rate")
+    p.add_argument("--max-lag", type=_positive, help="real-time sources: frames that may wait; beyond, the "
+                   "oldest are dropped (default: one chunk)")
+    p.add_argument("--view", action="store_true", help="show the scene growing live in the rerun viewer")
+    p.add_argument("--web", action="store_true", help="with --view: rerun's web viewer on localhost")
+    p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("track", help="3D tracks of given points, or of every pixel (--all)")
     _add_reconstruct_options(p)

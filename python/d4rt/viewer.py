@@ -119,7 +119,8 @@ def _spawn_viewer(stream, port: int) -> None:
 
 def log_reconstruction(rec, tracks=None, *, video=None, max_points_per_frame: int = 100_000,
                        confidence_quantile: float = QUANTILE, trail_length: int = 10,
-                       visibility_threshold: float = 0.5, seed: int = 0, recording=None) -> None:
+                       visibility_threshold: float = 0.5, seed: int = 0, recording=None, first_frame: int = 0,
+                       camera_path: np.ndarray | None = None) -> None:
     """Log a Reconstruction (and optional Tracks) to ``recording`` (default: rerun's current one).
 
     video: (T,H,W,3) original frames shown under each camera (default: rec.colors on the map
@@ -149,10 +150,14 @@ def log_reconstruction(rec, tracks=None, *, video=None, max_points_per_frame: in
         rr.log(path, entity, recording=recording, **kwargs)
 
     log("world", rr.ViewCoordinates.RDF, static=True)
-    log("world/camera_path", rr.LineStrips3D([c2w[:, :3, 3]]), static=True)
+    if camera_path is None:
+        log("world/camera_path", rr.LineStrips3D([c2w[:, :3, 3]]), static=True)
+    else:
+        rr.set_time("frame", sequence=first_frame, recording=recording)
+        log("world/camera_path", rr.LineStrips3D([camera_path]))
     grid = rec.depth.shape[1:3]
     for t in range(num_frames):
-        rr.set_time("frame", sequence=t, recording=recording)
+        rr.set_time("frame", sequence=first_frame + t, recording=recording)
         index = np.flatnonzero(keep[t])
         if len(index) > max_points:
             index = np.sort(rng.choice(index, max_points, replace=False))
@@ -197,18 +202,10 @@ def save_rrd(source, path: str | Path, *, tracks=None, video=None, **options) ->
     return path
 
 
-def view(out_dir: str | Path, *, save: str | Path | None = None, web: bool = False,
-         web_port: int = 9090, grpc_port: int = 9876, **options) -> Path | None:
-    """Show an output folder of ``d4rt reconstruct``: write it to the .rrd file ``save``, or serve
-    rerun's bundled web viewer on localhost (``web``: page on ``web_port``, data on ``grpc_port``;
-    blocks until Ctrl-C), or spawn the native viewer (default). Returns the .rrd path when saving."""
-    if save is not None and web:
-        raise ValueError("give either save (an .rrd file) or web, not both")
+def open_recording(web: bool = False, web_port: int = 9090, grpc_port: int = 9876):
+    """A rerun recording shown live: in rerun's web viewer on localhost (``web``: page on
+    ``web_port``, data on ``grpc_port``) or a spawned native viewer."""
     rr = _rerun()
-    if save is not None:
-        return save_rrd(out_dir, save, **options)
-
-    rec, tracks = read_outputs(out_dir)
     stream = rr.RecordingStream("d4rt")
     if web:
         data_url = stream.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint())
@@ -217,6 +214,22 @@ def view(out_dir: str | Path, *, save: str | Path | None = None, web: bool = Fal
               flush=True)
     else:
         _spawn_viewer(stream, grpc_port)
+    return stream
+
+
+def view(out_dir: str | Path, *, save: str | Path | None = None, web: bool = False,
+         web_port: int = 9090, grpc_port: int = 9876, **options) -> Path | None:
+    """Show an output folder of ``d4rt reconstruct``: write it to the .rrd file ``save``, or serve
+    rerun's bundled web viewer on localhost (``web``: page on ``web_port``, data on ``grpc_port``;
+    blocks until Ctrl-C), or spawn the native viewer (default). Returns the .rrd path when saving."""
+    if save is not None and web:
+        raise ValueError("give either save (an .rrd file) or web, not both")
+    _rerun()
+    if save is not None:
+        return save_rrd(out_dir, save, **options)
+
+    rec, tracks = read_outputs(out_dir)
+    stream = open_recording(web, web_port, grpc_port)
     log_reconstruction(rec, tracks, recording=stream, **options)
     stream.flush()
     if web:
