@@ -100,6 +100,12 @@ class LiveTracks:
         normalised, visibility (n,F)) of those frames, as decoded."""
         rows = np.arange(len(self)) if rows is None else rows
         a, b, first = view.start, view.stop, view.first
+        if len(rows) == 0:  # no track alive
+            frames = b - first
+            empty = Tracks(np.zeros((0, 3)), np.zeros((0, frames, 3), np.float32), np.zeros((0, frames, 3), np.float32),
+                           np.zeros((0, frames, 2), np.float32), np.zeros((0, frames), np.float32),
+                           np.zeros((0, frames), np.float32))
+            return TrackStep(np.zeros(0, np.int64), empty), (empty.uv_px, empty.visibility)
         tracker = SceneTracker(view.model, view.encoded, reference=0, decode_options=view.decode_options,
                                num_frames=b - a)
         raw = tracker.decode_tracks(self.uv[rows], self.t[rows] - a, world=True, progress=False)

@@ -1,0 +1,129 @@
+"""`d4rt stream`: frames followed while another process writes them, and a killed stream re-run."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from d4rt.io.stream_folder import INDEX, read_index, read_stream
+
+PYTHON = os.path.join(os.path.dirname(__file__), "..", "..", "python")
+FAST = ["--resolution", "8x8", "--device", "cpu", "--quiet"]
+
+
+def _env():
+    return {**os.environ, "PYTHONPATH": os.path.abspath(PYTHON) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+def _d4rt(*args, **kwargs):
+    return subprocess.Popen([sys.executable, "-m", "d4rt", *map(str, args)], env=_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def _frames(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 255, (48, 80, 3)).astype(np.uint8)
+    return np.stack([np.roll(base, 2 * t, axis=1) for t in range(n)])
+
+
+def _write_folder(folder: Path, frames: np.ndarray) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    for t, frame in enumerate(frames):
+        Image.fromarray(frame).save(folder / f"{t:04d}.png")
+
+
+WRITER = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    import numpy as np
+    from PIL import Image
+    import imageio_ffmpeg
+    folder, video, n = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 255, (48, 80, 3)).astype(np.uint8)
+    out = imageio_ffmpeg.write_frames(video, (80, 48), fps=10, codec="libx264", macro_block_size=1,
+                                      output_params=["-tune", "zerolatency", "-f", "mpegts", "-flush_packets", "1"])
+    out.send(None)
+    for t in range(n):
+        frame = np.roll(base, 2 * t, axis=1)
+        Image.fromarray(frame).save(folder / f".{t:04d}.png")
+        (folder / f".{t:04d}.png").rename(folder / f"{t:04d}.png")
+        out.send(frame)
+        time.sleep(0.1)
+    out.close()
+    (folder / "END").touch()
+""")
+
+
+def test_stream_follows_a_folder_and_a_growing_video_file_while_they_are_written(tmp_path):
+    folder, video = tmp_path / "frames", tmp_path / "live.ts"
+    folder.mkdir()
+    writer = subprocess.Popen([sys.executable, "-c", WRITER, str(folder), str(video), "24"], env=_env())
+    runs = [_d4rt("stream", folder, "-o", tmp_path / "from_folder", "--follow", "--timeout", "20", *FAST),
+            _d4rt("stream", video, "-o", tmp_path / "from_file", "--follow", "--timeout", "4", *FAST)]
+    assert writer.wait(timeout=120) == 0
+    for run in runs:
+        out, err = run.communicate(timeout=300)
+        assert run.returncode == 0, err
+    for name in ("from_folder", "from_file"):
+        index = read_index(tmp_path / name)
+        assert index["complete"] and index["frames"] == 24 and index["chunks"] == 2, (name, index)
+        rec, _ = read_stream(tmp_path / name)
+        assert rec.depth.shape == (24, 8, 8) and np.isfinite(rec.world_to_cam).all()
+
+
+def test_a_killed_stream_leaves_its_complete_chunks_and_reruns_to_the_uninterrupted_result(tmp_path):
+    frames = tmp_path / "frames"
+    _write_folder(frames, _frames(20))
+    chunks = ["--chunk-length", "8", "--overlap", "2", "--points", "0,10,10;12,40,30"]  # chunks stop at 8, 14, 20
+    whole = _d4rt("stream", frames, "-o", tmp_path / "whole", *chunks, *FAST)
+    assert whole.wait(timeout=300) == 0, whole.stderr.read()
+    killed = tmp_path / "killed"
+    run = _d4rt("stream", frames, "-o", killed, "--follow", "--timeout", "60", *chunks, *FAST)
+    deadline = time.monotonic() + 240
+    while not ((killed / INDEX).is_file() and json.loads((killed / INDEX).read_text())["chunks"] >= 2):
+        assert run.poll() is None and time.monotonic() < deadline, "the stream ended before it was killed"
+        time.sleep(0.05)
+    run.send_signal(signal.SIGKILL)  # waiting for frames that never come: killed mid-stream
+    run.wait()
+    index = read_index(killed)
+    assert not index["complete"]
+    partial, _ = read_stream(killed)  # readable up to its last complete chunk
+    assert len(partial.world_to_cam) == index["frames"] == 14
+    rerun = _d4rt("stream", frames, "-o", killed, *chunks, *FAST)
+    assert rerun.wait(timeout=300) == 0, rerun.stderr.read()
+    (got, got_tracks), (want, want_tracks) = read_stream(killed), read_stream(tmp_path / "whole")
+    assert got == want and read_index(killed)["complete"]
+    np.testing.assert_array_equal(got_tracks["tracks"][0], want_tracks["tracks"][0])
+    np.testing.assert_array_equal(got_tracks["tracks"][1].points_world, want_tracks["tracks"][1].points_world)
+    leftovers = [p for p in killed.rglob("*") if ".partial" in p.name]
+    assert not leftovers
+
+
+def test_stream_refuses_a_file_of_the_users_in_its_way(tmp_path):
+    frames = tmp_path / "frames"
+    _write_folder(frames, _frames(4))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "trajectory.txt").write_text("mine")
+    run = _d4rt("stream", frames, "-o", out, *FAST)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 1 and "refusing to replace" in err and "trajectory.txt" in err
+    assert (out / "trajectory.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("args, match", [(["--timeout", "0"], "timeout"), (["--fps", "-1"], "fps")])
+def test_stream_source_options_are_checked(tmp_path, args, match):
+    frames = tmp_path / "frames"
+    _write_folder(frames, _frames(4))
+    run = _d4rt("stream", frames, "-o", tmp_path / "out", *args, *FAST)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 1 and match in err
