@@ -66,8 +66,9 @@ def memory_curve(model, frames: int) -> None:
         done += len(step.frames)
         marks[done] = (rss_mb(), time.monotonic() - start)
     print(f"memory over {frames} synthetic frames (96x160, maps 18x32, 2 tracked points, dense 6x10):")
-    for n in sorted(marks):
-        if n == min(marks) or n // 100 != (n - 1) // 100 or n == max(marks):
+    done = sorted(marks)
+    for before, n in zip([0] + done, done):
+        if before == 0 or n // 100 != before // 100 or n == done[-1]:  # the first step after each hundred
             print(f"  after {n:5d} frames: RSS {marks[n][0]:.0f} MB, {marks[n][1]:.0f} s")
     early = max(m for n, (m, _) in marks.items() if n <= 100)
     late = max(m for m, _ in marks.values())

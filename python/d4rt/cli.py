@@ -279,19 +279,26 @@ def cmd_reconstruct(args) -> int:
 def cmd_stream(args) -> int:
     """``d4rt stream SOURCE -o OUT``: each chunk's outputs written as it is done (d4rt.io.stream_folder)."""
     from d4rt.io import folders
-    from d4rt.io.stream_folder import StreamWriter
+    from d4rt.io.sources import is_live
+    from d4rt.io.stream_folder import AlreadyComplete, StreamWriter
     from d4rt.pipeline.stream import stream
 
     options = reconstruct_options(args)
+    record = {"source": str(args.video), "live": is_live(args.video, args.realtime),
+              "options": result_options(args) | {"points": None if args.points is None else args.points.tolist(),
+                                                 "dense": args.dense, "model": model_identity(args.model)}}
     with folders.claim(args.output):
-        writer = StreamWriter(args.output, {"source": str(args.video), "options": result_options(args)
-                                            | {"model": model_identity(args.model)}})
+        try:
+            writer = StreamWriter(args.output, record)
+        except AlreadyComplete as done:
+            print(f"d4rt: {done}")
+            return 0
         steps = stream(args.video, _video_model(args, args.device), points=args.points, dense=args.dense,
                        follow=args.follow, timeout=args.timeout, realtime=args.realtime or None, fps=args.fps,
-                       max_lag=args.max_lag, options=options)
+                       max_lag=args.max_lag, resume=writer.resume, options=options)
         recording, path = (_live_view(args) if args.view else None), []
         for step in steps:
-            writer.write(step)
+            writer.write(step, steps.state())
             if recording is not None:
                 from d4rt.viewer import log_reconstruction
 

@@ -98,14 +98,31 @@ def test_a_killed_stream_leaves_its_complete_chunks_and_reruns_to_the_uninterrup
     assert not index["complete"]
     partial, _ = read_stream(killed)  # readable up to its last complete chunk
     assert len(partial.world_to_cam) == index["frames"] == 14
+    kept = (killed / "chunks" / "chunk_00000.npz").stat().st_mtime_ns
     rerun = _d4rt("stream", frames, "-o", killed, *chunks, *FAST)
     assert rerun.wait(timeout=300) == 0, rerun.stderr.read()
     (got, got_tracks), (want, want_tracks) = read_stream(killed), read_stream(tmp_path / "whole")
     assert got == want and read_index(killed)["complete"]
+    assert (killed / "chunks" / "chunk_00000.npz").stat().st_mtime_ns == kept  # went on: chunk 0 not redone
+    again = _d4rt("stream", frames, "-o", killed, *chunks, *FAST)
+    out, _ = again.communicate(timeout=120)
+    assert again.returncode == 0 and "already holds the complete stream" in out
     np.testing.assert_array_equal(got_tracks["tracks"][0], want_tracks["tracks"][0])
     np.testing.assert_array_equal(got_tracks["tracks"][1].points_world, want_tracks["tracks"][1].points_world)
     leftovers = [p for p in killed.rglob("*") if ".partial" in p.name]
     assert not leftovers
+
+
+def test_an_unfinished_stream_of_a_live_source_is_refused_never_replaced(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / INDEX).write_text(json.dumps({"source": "rtsp://camera/live", "live": True, "complete": False}))
+    frames = tmp_path / "frames"
+    _write_folder(frames, _frames(4))
+    run = _d4rt("stream", frames, "-o", out, *FAST)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 1 and "unfinished stream of the live source rtsp://camera/live" in err
+    assert json.loads((out / INDEX).read_text())["source"] == "rtsp://camera/live"
 
 
 def test_stream_refuses_a_file_of_the_users_in_its_way(tmp_path):

@@ -151,3 +151,27 @@ def test_a_followed_folder_gives_frames_as_they_are_written(tmp_path):
     frames = [int(f[0, 0, 0]) for f in open_source(tmp_path, follow=True, timeout=5)]
     writer.join()
     assert frames == [40 * i for i in range(6)] and time.monotonic() - start < 4  # ended by END, not timeout
+
+
+@pytest.mark.parametrize("after", [1, 3])
+def test_a_stream_resumed_from_its_state_goes_on_as_the_uninterrupted_one(clip, after, tmp_path):
+    model, changes = _model(clip), {"camera_model": "opencv", "lens": "shared", "intrinsics": None}
+    changes.pop("intrinsics")
+    whole = list(stream(clip.video, model, points=clip.track_queries, dense=(6, 8), tracks_per_batch=32,
+                        **OPTIONS, **changes))
+    first = stream(clip.video, model, points=clip.track_queries, dense=(6, 8), tracks_per_batch=32,
+                   **OPTIONS, **changes)
+    for _ in range(after):
+        next(first)
+    np.savez(tmp_path / "state.npz", **first.state())  # as `d4rt stream` keeps it
+    with np.load(tmp_path / "state.npz") as saved:
+        state = dict(saved)
+    rest = list(stream(clip.video, model, points=clip.track_queries, dense=(6, 8), tracks_per_batch=32,
+                       resume=state, **OPTIONS, **changes))
+    assert [s.chunk for s in rest] == [s.chunk for s in whole[after:]]
+    for got, want in zip(rest, whole[after:]):
+        assert got.reconstruction == want.reconstruction
+        for name in ("tracks", "dense_tracks"):
+            np.testing.assert_array_equal(getattr(got, name).ids, getattr(want, name).ids)
+            np.testing.assert_array_equal(getattr(got, name).tracks.points_world,
+                                          getattr(want, name).tracks.points_world)

@@ -107,6 +107,13 @@ class FrameSource:
                 f"oldest of more than {self.max_lag} waiting")
 
 
+def is_live(source, realtime: bool = False) -> bool:
+    """Whether ``source`` cannot be read again from its start: a URL or a camera device, or
+    anything read in real time (frames may have been dropped)."""
+    text = str(source)
+    return bool(realtime) or text.startswith(URL_SCHEMES) or text.startswith("/dev/video")
+
+
 def open_source(source, *, follow: bool = False, timeout: float = 10.0, realtime: bool | None = None,
                 fps: float | None = None, max_lag: int | None = None, stride: int = 1,
                 max_frames: int | None = None) -> FrameSource:
@@ -121,8 +128,7 @@ def open_source(source, *, follow: bool = False, timeout: float = 10.0, realtime
     options = {"max_lag": max_lag, "stride": stride, "max_frames": max_frames}
     if isinstance(source, (str, Path)):
         text = str(source)
-        live = text.startswith(URL_SCHEMES) or text.startswith("/dev/video")
-        if live:
+        if text.startswith(URL_SCHEMES) or text.startswith("/dev/video"):
             return FrameSource(_ffmpeg(text, fps=fps, device=text.startswith("/dev/")), text,
                                realtime=realtime is not False, **options)
         path = Path(source)

@@ -6,10 +6,13 @@ Each step of :func:`d4rt.stream` adds, every file written atomically and recorde
 stop), ``points/points_NNNNN.ply`` (its confident world points), ``depth/depth_NNNNNN.png``
 per frame, ``tracks/tracks_NNNNN.npz`` and ``dense/dense_NNNNN.npz`` (the tracks on its
 frames, with their ids) when asked; then ``trajectory.txt`` (every frame so far, TUM
-``frame tx ty tz qx qy qz qw``, camera to world) and last ``stream.json`` (what it was made
-from, the chunks and frames complete, ``complete`` once the stream ended). A killed stream
-leaves a readable folder up to its last complete chunk: :func:`read_stream` reads what
-``stream.json`` lists.
+``frame tx ty tz qx qy qz qw``, camera to world), ``state.npz`` (what continues the stream:
+:meth:`d4rt.pipeline.stream.Stream.state`) and last ``stream.json`` (what it was made from,
+the chunks and frames complete, ``complete`` once the stream ended). A killed stream leaves
+a readable folder up to its last complete chunk (:func:`read_stream` reads what
+``stream.json`` lists), and a re-run of the same source and options goes on from there
+(the source read again from its start, the frames done skipped); a stream of a live source
+(a URL, a device) cannot be read again: its unfinished folder is refused, never replaced.
 """
 
 from __future__ import annotations
@@ -26,27 +29,59 @@ from d4rt.transforms import matrix_to_quaternion
 from d4rt.types import Reconstruction, Tracks
 from d4rt.viz import colorize, write_png
 
-INDEX = "stream.json"
+INDEX, STATE = "stream.json", "state.npz"
 #: every file a stream folder holds (globs), the index last
 STREAM_FILES = ("chunks/chunk_*.npz", "points/points_*.ply", "depth/depth_*.png", "tracks/tracks_*.npz",
-                "dense/dense_*.npz", "trajectory.txt", INDEX)
+                "dense/dense_*.npz", "trajectory.txt", STATE, INDEX)
+
+
+class AlreadyComplete(Exception):
+    """The folder holds the complete stream of the same source and options."""
 
 
 class StreamWriter:
     """Writes the steps of a stream into ``out`` (see the module); ``record``: what the
-    stream is made from (source, options), kept in ``stream.json``."""
+    stream is made from (source, options, ``live``: a source that cannot be read again),
+    kept in ``stream.json``. ``resume``: the state to go on from (None: a new stream, the
+    folder's older stream removed); AlreadyComplete when the folder holds this stream whole."""
 
     def __init__(self, out: str | Path, record: dict):
-        self.out, self.record = Path(out), record
+        self.out, self.record = Path(out), json.loads(json.dumps(record))  # as stream.json gives it back
         for pattern in STREAM_FILES:  # a file of the user's in the way: refused before any work
             for path in sorted(self.out.glob(pattern)):
                 check_writable(path)
-        clear(self.out)
         self.chunks, self.frames, self.poses = 0, 0, []
         self.depth_range: tuple[float, float] | None = None
+        self.resume = self._earlier()
+        if self.resume is None:
+            clear(self.out)
 
-    def write(self, step) -> None:
-        """Write one :class:`~d4rt.pipeline.stream.StreamStep`; ``stream.json`` last."""
+    def _earlier(self) -> dict | None:
+        """The state of the folder's unfinished stream of this source and options (its counts
+        and trajectory taken on), or None; refuses an unfinished stream of a live source."""
+        if not (self.out / INDEX).is_file():
+            return None
+        index = read_index(self.out)
+        same = all(index.get(k) == self.record.get(k) for k in ("source", "options"))
+        if same and index.get("complete"):
+            raise AlreadyComplete(f"{self.out} already holds the complete stream of {self.record['source']} with "
+                                  "these options (choose another folder for a new one)")
+        if index.get("live") and not index.get("complete"):
+            raise ValueError(f"{self.out} holds an unfinished stream of the live source {index.get('source')}, "
+                             "which cannot be read again to go on: choose another output folder (or move that one)")
+        if not same or not (self.out / STATE).is_file():
+            return None
+        with np.load(self.out / STATE) as saved:
+            state = dict(saved)
+        self.chunks, self.frames = int(state["chunks"]), int(state["chunker.emitted_stop"])
+        self.depth_range = None if "depth_range" not in index else tuple(index["depth_range"])
+        lines = (self.out / "trajectory.txt").read_text().splitlines(keepends=True)[1:]
+        self.poses = lines[:self.frames]
+        return state
+
+    def write(self, step, state: dict | None = None) -> None:
+        """Write one :class:`~d4rt.pipeline.stream.StreamStep`, and the ``state`` to go on
+        from it (:meth:`~d4rt.pipeline.stream.Stream.state`); ``stream.json`` last."""
         out, k, rec = self.out, step.chunk, step.reconstruction
         first = int(step.frames[0])
         with recorded_in(out):
@@ -62,6 +97,10 @@ class StreamWriter:
             self.poses.extend(_tum_lines(rec.cam_to_world, first))
             with atomic_path(out / "trajectory.txt") as tmp:
                 tmp.write_text("# frame tx ty tz qx qy qz qw (camera to world)\n" + "".join(self.poses))
+            if state is not None:
+                with atomic_path(out / STATE) as tmp:
+                    with open(tmp, "wb") as f:
+                        np.savez(f, **state)
             self.chunks, self.frames = k + 1, first + len(step.frames)
             self._index(complete=False)
 
@@ -83,7 +122,7 @@ class StreamWriter:
     def _index(self, complete: bool) -> None:
         with atomic_path(self.out / INDEX) as tmp:
             tmp.write_text(json.dumps({**self.record, "chunks": self.chunks, "frames": self.frames,
-                                       "complete": complete}, indent=1))
+                                       "complete": complete, "depth_range": self.depth_range}, indent=1))
 
 
 def _tum_lines(cam_to_world: np.ndarray, first: int) -> list[str]:

@@ -68,7 +68,8 @@ class ChunkChain:
         self.pairwise: list[tuple[tuple[float, np.ndarray, np.ndarray], float]] = []  # (Sim(3), relative rms)
         self.chained: tuple[float, np.ndarray, np.ndarray] = (1.0, np.eye(3), np.zeros(3))  # the last chunk's
         self.aligned = True  # every chunk so far aligned to the one before
-        self._previous = None  # (encoded, start, stop, correction) of the last chunk added
+        self.count = 0  # chunks added
+        self.previous = None  # (encoded, start, stop, correction) of the last chunk added
 
     def add(self, encoded, start: int, stop: int, intrinsics: np.ndarray | None = None):
         """(cameras with its first frame as world, their LensSamples) of the chunk of frames
@@ -76,8 +77,8 @@ class ChunkChain:
         into chunk 0's frame is then ``chained``); ``intrinsics`` (stop−start,3,3): known."""
         model, options = self.model, self.options
         cams, samples = fit_cameras(model, encoded, reference=0, intrinsics=intrinsics, **options.pose_options)
-        if self._previous is not None:
-            before, a, b, correction = self._previous
+        if self.previous is not None:
+            before, a, b, correction = self.previous
             shared = range(start - a, b - a)
             there = (*loops.grid_points(model, before, shared, options, correction),
                      _still(model, before, shared, options))
@@ -86,7 +87,7 @@ class ChunkChain:
             keep = there[2] & here[2]
             fit = geometry.align_chunks(there[0][keep], here[0][keep], there[1][keep], here[1][keep],
                                         keep_ratio=options.keep_ratio)
-            k = len(self.pairwise) + 1
+            k = self.count
             if not bool(np.asarray(fit.ok)):
                 warnings.warn(f"chunk {k} could not be aligned to chunk {k - 1} (degenerate overlap); "
                               f"the cameras of chunks >= {k} are flagged", stacklevel=3)
@@ -94,7 +95,8 @@ class ChunkChain:
             self.pairwise.append((sim3, loops.relative_rms(fit, there[0][keep])))
             self.aligned = self.aligned and bool(np.asarray(fit.ok))
             self.chained = _compose(self.chained, sim3)
-        self._previous = (encoded, start, stop, cams.correction)
+        self.previous = (encoded, start, stop, cams.correction)
+        self.count += 1
         return cams, samples
 
 

@@ -17,6 +17,7 @@ fitted on the first chunk's frames and kept for the later ones; ``loop_closure``
 
 from __future__ import annotations
 
+import ctypes
 import time
 import warnings
 from collections import deque
@@ -93,6 +94,19 @@ class _Chunker:
             return self._emit()
         return None
 
+    def state(self) -> dict:
+        return {"window": np.stack(self.frames), "count": self.count, "next_start": self.next_start,
+                "emitted_stop": self.emitted_stop}
+
+    def restore(self, state: dict) -> None:
+        """Continue after ``state`` (of :meth:`state`); the frames count as arriving now."""
+        now = time.monotonic()
+        for frame in state["window"]:
+            self.frames.append(frame)
+            self.arrived.append(now)
+        self.count, self.next_start = int(state["count"]), int(state["next_start"])
+        self.emitted_stop = int(state["emitted_stop"])
+
     def _emit(self):
         start = self.count - len(self.frames)
         first = self.emitted_stop
@@ -113,8 +127,9 @@ class Streamer:
         self.points = None if points is None else PointTracks(points)
         self.dense = None if dense is None else DenseStreamTracks(check_size(dense, "dense"), tracks_per_batch)
         self.to_reference: np.ndarray | None = None
-        self.lens: Cameras | None = None  # the first chunk's cameras, whose shared lens later chunks keep
+        self.lens: tuple | None = None  # the first chunk's (camera model, K, distortion, ok), kept if shared
         self.chunks = 0
+        self._frames: np.ndarray | None = None  # the last chunk's frames
 
     def step(self, start: int, first: int, frames: np.ndarray) -> tuple[Reconstruction, TrackStep | None,
                                                                           TrackStep | None]:
@@ -136,8 +151,42 @@ class Streamer:
                          decode_options | {"progress": False}, cameras, self.video_size)
         tracks = None if self.points is None else self.points.step(view)
         dense = None if self.dense is None else self.dense.step(view)
-        self.chunks += 1
+        self.chunks, self._frames = self.chunks + 1, frames
         return self._record(maps, cameras, frames[new - start], given is not None), tracks, dense
+
+    def state(self) -> dict:
+        """What continues the stream after the last chunk: flat arrays (:meth:`restore`)."""
+        _, start, stop, correction = self.chain.previous
+        scale, rotation, translation = self.chain.chained
+        model, k, distortion, ok = self.lens
+        state = {"chunks": self.chunks, "previous_frames": self._frames, "previous_range": np.array([start, stop]),
+                 "chained_scale": scale, "chained_rotation": rotation, "chained_translation": translation,
+                 "aligned": self.chain.aligned, "to_reference": self.to_reference, "lens_model": model,
+                 "lens_k": k, "lens_ok": ok}
+        state |= {} if distortion is None else {"lens_distortion": distortion}
+        state |= {} if correction is None else {"previous_correction": correction}
+        for name, tracks in (("points", self.points), ("dense", self.dense)):
+            if tracks is not None:
+                state |= {f"{name}.{key}": value for key, value in tracks.state().items()}
+        return state
+
+    def restore(self, state: dict) -> None:
+        """Continue after ``state`` (of :meth:`state`): the last chunk encoded again."""
+        options = self.options
+        frames = np.asarray(state["previous_frames"])
+        encoded = encode_frames(self.model, frames, autocast=options.autocast, patches=options.patches)
+        start, stop = (int(v) for v in state["previous_range"])
+        self.chain.previous = (encoded, start, stop, state.get("previous_correction"))
+        self.chain.chained = (float(state["chained_scale"]), np.asarray(state["chained_rotation"]),
+                              np.asarray(state["chained_translation"]))
+        self.chain.aligned, self.chain.count = bool(state["aligned"]), int(state["chunks"])
+        self.chunks, self._frames, self.to_reference = int(state["chunks"]), frames, np.asarray(state["to_reference"])
+        self.lens = (str(state["lens_model"]), np.asarray(state["lens_k"]), state.get("lens_distortion"),
+                     bool(state["lens_ok"]))
+        for name, tracks in (("points", self.points), ("dense", self.dense)):
+            if tracks is not None:
+                tracks.restore({key.partition(".")[2]: value for key, value in state.items()
+                                if key.startswith(f"{name}.")})
 
     def _given(self, start: int, stop: int) -> np.ndarray | None:
         """Known intrinsics (stop−start,3,3) of frames [start, stop), or None."""
@@ -157,14 +206,15 @@ class Streamer:
             fitted = with_intrinsics(cameras, samples, options.camera_model, options.lens, options.square_pixels,
                                      video_size=self.video_size)
             if self.lens is None:
-                self.lens = fitted
+                self.lens = (fitted.camera_model, fitted.intrinsics[0],
+                             None if fitted.distortion is None else fitted.distortion[0], bool(fitted.ok[0]))
             return fitted
-        if self.lens.camera_model == "pinhole":  # the first chunk's lens was no lens: pinholes throughout
+        model, k, distortion, ok = self.lens
+        if model == "pinhole":  # the first chunk's lens was no lens: pinholes throughout
             return with_intrinsics(cameras, samples, "pinhole", options.lens, video_size=self.video_size)
         n = len(cameras.ok)
-        return replace(cameras, intrinsics=np.repeat(self.lens.intrinsics[:1], n, 0),
-                       distortion=np.repeat(self.lens.distortion[:1], n, 0), camera_model=self.lens.camera_model,
-                       ok=cameras.ok & bool(self.lens.ok[0]))
+        return replace(cameras, intrinsics=np.repeat(k[None], n, 0), distortion=np.repeat(distortion[None], n, 0),
+                       camera_model=model, ok=cameras.ok & ok)
 
     def _maps(self, encoded, frames, rows, decode_options) -> FrameMaps:
         options = self.options
@@ -204,7 +254,8 @@ class Streamer:
 @takes_options()
 def stream(source, model=None, *, points=None, dense: tuple[int, int] | None = None, tracks_per_batch: int = 2048,
            follow: bool = False, timeout: float = 10.0, realtime: bool | None = None, fps: float | None = None,
-           max_lag: int | None = None, options: Options | None = None, **changes) -> Iterator[StreamStep]:
+           max_lag: int | None = None, resume: dict | None = None, options: Options | None = None,
+           **changes) -> Stream:
     """Reconstruct a video while it arrives: an iterator of :class:`StreamStep`, one per
     chunk, each given as soon as the chunk's frames are in (see :mod:`d4rt.pipeline.stream`).
 
@@ -218,6 +269,9 @@ def stream(source, model=None, *, points=None, dense: tuple[int, int] | None = N
     from the chunk holding t on; dense: a (h, w) grid whose every pixel is tracked (paper
     Algorithm 1, at most ``tracks_per_batch`` new tracks a round).
     ``reference`` must be a frame of the first chunk; ``max_frames`` ends the stream there.
+    resume: the :meth:`Stream.state` of an earlier stream of the same source, model and
+    options after one of its steps: this one reads the source from its start, skips the
+    frames that stream had read and goes on from that step (its later steps are the same).
     """
     from d4rt.io.sources import open_source
 
@@ -229,36 +283,77 @@ def stream(source, model=None, *, points=None, dense: tuple[int, int] | None = N
         points = _check_points(points)
     frames = open_source(source, follow=follow, timeout=timeout, realtime=realtime, fps=fps, max_lag=max_lag,
                          stride=options.stride, max_frames=options.max_frames)
-    return _run(frames, model, options, points, dense, tracks_per_batch)
+    return Stream(frames, model, options, points, dense, tracks_per_batch, resume)
 
 
-def _run(frames, model, options: Options, points, dense, tracks_per_batch) -> Iterator[StreamStep]:
-    chunker = streamer = first_chunk = video_size = None
-    for index, frame in enumerate(frames):
-        if streamer is None:  # the first frame: the video's size, then the model
-            video_size = _check_size(frame)
-            if points is not None:
-                _check_points_inside(points, video_size)
-            model, options = _stream_model(model, options, video_size)
-            if frames.realtime and frames.max_lag is None:
-                frames.max_lag = options.chunk_length  # frames waiting past one chunk are dropped
-            chunker = _Chunker(options.chunk_length, options.overlap)
-            streamer = Streamer(model, options, video_size, points, dense, tracks_per_batch)
-        ready = chunker.push(_frame(frame, video_size, index), time.monotonic())
-        if first_chunk is not None:  # a frame after the first chunk: the stream is longer than one clip
-            yield _answer(streamer, first_chunk, frames)
-            first_chunk = None
-        if ready is not None and streamer.chunks == 0 and ready[0] == 0:
-            first_chunk = ready  # waits for one more frame: a stream of one chunk is one clip
-        elif ready is not None:
-            yield _answer(streamer, ready, frames)
-    if streamer is None:
-        raise ValueError(f"the stream {frames.name} gave no frame")
-    last = first_chunk or chunker.close()
-    if last is not None and streamer.chunks == 0:  # a stream of at most one clip: the finished clip's answers
-        yield _one_clip(last, model, options, points, dense, tracks_per_batch)
-    elif last is not None:
-        yield _answer(streamer, last, frames)
+class Stream:
+    """The iterator of :func:`stream`'s steps; :meth:`state` after a step is what a later
+    stream of the same source and options needs to continue from there (``resume=``)."""
+
+    def __init__(self, frames, model, options: Options, points, dense, tracks_per_batch, resume=None):
+        self.frames, self.model, self.options = frames, model, options
+        self.points, self.dense, self.tracks_per_batch, self.resume = points, dense, tracks_per_batch, resume
+        self._chunker = self._streamer = None
+        self._steps = self._run()
+
+    def __iter__(self) -> Stream:
+        return self
+
+    def __next__(self) -> StreamStep:
+        return next(self._steps)
+
+    def state(self) -> dict | None:
+        """Flat numpy arrays: the last L frames, the chunk before and its Sim(3), the live
+        tracks (None before the first step, and after the one step of a one-clip stream)."""
+        if self._streamer is None or self._streamer.chunks == 0:
+            return None
+        return {**{f"chunker.{k}": v for k, v in self._chunker.state().items()}, **self._streamer.state()}
+
+    def _start(self, frame: np.ndarray) -> tuple[int, int]:
+        """At the first frame: the video's size, then the model, the chunking and the state."""
+        video_size = _check_size(frame)
+        if self.points is not None:
+            _check_points_inside(self.points, video_size)
+        self.model, self.options = _stream_model(self.model, self.options, video_size)
+        if self.frames.realtime and self.frames.max_lag is None:
+            self.frames.max_lag = self.options.chunk_length  # frames waiting past one chunk are dropped
+        self._chunker = _Chunker(self.options.chunk_length, self.options.overlap)
+        self._streamer = Streamer(self.model, self.options, video_size, self.points, self.dense,
+                                  self.tracks_per_batch)
+        if self.resume is not None:
+            self._chunker.restore({k.partition(".")[2]: v for k, v in self.resume.items()
+                                   if k.startswith("chunker.")})
+            self._streamer.restore({k: v for k, v in self.resume.items() if not k.startswith("chunker.")})
+        return video_size
+
+    def _run(self) -> Iterator[StreamStep]:
+        frames, first_chunk, video_size = self.frames, None, None
+        skip = 0 if self.resume is None else int(self.resume["chunker.count"])
+        for index, frame in enumerate(frames):
+            arrived = time.monotonic()
+            if video_size is None:
+                video_size = self._start(frame)
+            if index < skip:  # read before the stream was resumed
+                continue
+            chunker, streamer = self._chunker, self._streamer
+            if first_chunk is not None:  # a frame after the first chunk: the stream is longer than one clip
+                yield _answer(streamer, first_chunk, frames)  # (before the frame is taken: its state has not)
+                first_chunk = None
+            ready = chunker.push(_frame(frame, video_size, index), arrived)
+            if ready is not None and streamer.chunks == 0 and ready[0] == 0:
+                first_chunk = ready  # waits for one more frame: a stream of one chunk is one clip
+            elif ready is not None:
+                yield _answer(streamer, ready, frames)
+        if video_size is None:
+            raise ValueError(f"the stream {frames.name} gave no frame")
+        if skip and self._chunker.count < skip:
+            raise ValueError(f"the stream {frames.name} gave {self._chunker.count} frames, fewer than the "
+                             f"{skip} read before it was resumed: not the same source")
+        last = first_chunk or self._chunker.close()
+        if last is not None and self._streamer.chunks == 0:  # at most one clip: the finished clip's answers
+            yield _one_clip(last, self.model, self.options, self.points, self.dense, self.tracks_per_batch)
+        elif last is not None:
+            yield _answer(self._streamer, last, frames)
 
 
 def _stream_model(model, options: Options, video_size: tuple[int, int]):
@@ -282,9 +377,29 @@ def _answer(streamer: Streamer, chunk, source) -> StreamStep:
     start, first, frames, arrived = chunk
     k = streamer.chunks
     rec, tracks, dense = streamer.step(start, first, frames)
+    _return_freed_memory()
     stop = start + len(frames)
     return StreamStep(np.arange(first, stop), rec, tracks, dense, k, (start, stop), arrived[first - start:],
                       time.monotonic())
+
+
+def _return_freed_memory() -> None:
+    """Give the memory a chunk freed back to the system (glibc; elsewhere nothing): glibc keeps
+    freed blocks of the chunks' varying sizes, and a long stream's resident memory would creep
+    up by hundreds of MB although nothing is kept (measured: benchmarks/stream.py)."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
+
+
+def _glibc():
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return libc if hasattr(libc, "malloc_trim") else None
+    except OSError:
+        return None
+
+
+_LIBC = _glibc()
 
 
 def _one_clip(chunk, model, options, points, dense, tracks_per_batch) -> StreamStep:

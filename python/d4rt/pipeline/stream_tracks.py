@@ -181,6 +181,12 @@ class PointTracks:
         self.started = 0  # points sorted by frame: those before it have started
         self._order = np.argsort(self.points[:, 0], kind="stable")
 
+    def state(self) -> dict:
+        return {"started": self.started, **self.live.state()}
+
+    def restore(self, state: dict) -> None:
+        self.started, self.live = int(state["started"]), LiveTracks.restore(state)
+
     def step(self, view: ChunkView) -> TrackStep:
         self.live.hand_on(view.start)
         order, t = self._order, self.points[self._order, 0]
@@ -202,6 +208,8 @@ class DenseStreamTracks:
         self.grid, self.tracks_per_batch, self.visibility_threshold = grid, tracks_per_batch, visibility_threshold
         self.live = LiveTracks()
         self.started = 0
+
+    state, restore = PointTracks.state, PointTracks.restore
 
     def step(self, view: ChunkView) -> TrackStep:
         self.live.hand_on(view.start)
