@@ -33,19 +33,46 @@ def resolve_device(device=None) -> torch.device:
     return device
 
 
-def _cpu_has_fast_bf16() -> bool:
-    """True when the CPU advertises AMX-BF16 or AVX512-BF16 (Linux /proc/cpuinfo)."""
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags (Linux /proc/cpuinfo; empty elsewhere)."""
     try:
         with open("/proc/cpuinfo") as f:
-            flags = next((line for line in f if line.startswith("flags")), "").split()
+            return frozenset(next((line for line in f if line.startswith("flags")), "").split()[2:])
     except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
+        return frozenset()
+
+
+#: CPU flags of fast bf16 matmuls, and of fast int8 ones (VNNI dot products, AMX tiles)
+BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+INT8_FLAGS = ("amx_int8", "avx512_vnni", "avx_vnni")
+
+
+def fast_kinds(device: torch.device) -> tuple[str, ...]:
+    """The reduced precisions the hardware of ``device`` runs faster than float32: "bf16" on
+    CUDA GPUs with bf16 and on CPUs with AMX-BF16 or AVX512-BF16, "int8" on CPUs with AMX-INT8,
+    AVX512-VNNI or AVX-VNNI (elsewhere bf16 is emulated and int8 has no fast dot product)."""
+    if device.type == "cuda":
+        return ("bf16",) if torch.cuda.is_bf16_supported() else ()
+    flags = cpu_flags()
+    return tuple(kind for kind, wanted in (("bf16", BF16_FLAGS), ("int8", INT8_FLAGS))
+                 if any(flag in flags for flag in wanted))
+
+
+def machine_name(device: torch.device) -> str:
+    """What this machine's speeds depend on, for caches: the GPU's name, or the CPU's model
+    name and its fast-precision flags, and the torch version."""
+    if device.type == "cuda":
+        name = torch.cuda.get_device_name(device)
+    else:
+        try:
+            with open("/proc/cpuinfo") as f:
+                name = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "cpu")
+        except OSError:
+            name = "cpu"
+        name = " ".join([name, *sorted(cpu_flags() & {*BF16_FLAGS, *INT8_FLAGS})])
+    return f"{device.type}: {name}; torch {torch.__version__}"
 
 
 def default_autocast(device: torch.device) -> bool:
-    """Whether bf16 autocast is the fast path on ``device``: CUDA GPUs with bf16 support,
-    CPUs with AMX or AVX512-BF16 (elsewhere bf16 is emulated and slower than fp32)."""
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    return _cpu_has_fast_bf16()
+    """Whether bf16 autocast is the fast path on ``device`` (:func:`fast_kinds`)."""
+    return "bf16" in fast_kinds(device)

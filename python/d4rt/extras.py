@@ -21,6 +21,7 @@ EXTRAS: dict[str, str] = {
     "data": "OpenEXR + pyarrow: training-set readers for MVS-Synth (.exr depth) and Waymo Open (parquet)",
     "bench": "scipy: the reference solver of benchmarks/distortion.py",
     "gsplat": "pycolmap: the gsplat export of a fitted lens (COLMAP's undistortion to PINHOLE frames)",
+    "int8": "torchao: int8 precision (precision='int8'; 'auto' considers it on CPUs with VNNI or AMX)",
 }
 
 

@@ -18,6 +18,7 @@ from d4rt.pipeline.cameras import CAMERA_MODELS, LENS_MODES
 from d4rt.pipeline.decoding import PATCH_SOURCES
 from d4rt.pipeline.intrinsics import IntrinsicsRows, check_intrinsics
 from d4rt.pipeline.maps import DEFAULT_OUTPUTS, check_outputs, check_resolution
+from d4rt.pipeline.precision import requested
 from d4rt.pipeline.tracking import check_size
 
 #: bytes of encoded chunks (scene tokens, keys/values, frames) a Scene keeps by default
@@ -26,7 +27,12 @@ DEFAULT_MEMORY_BUDGET = 4 << 30
 ENCODING_DOC = """\
     device: "auto", "cpu", "cuda", "cuda:N" or a torch.device (None: a given model's own
         device, else auto); answers come back as host numpy arrays.
-    autocast: bf16 autocast (None: where the device runs it fast; False: fp32).
+    precision: "fp32", "bf16" (autocast; heads and geometry stay float32), "int8" (the
+        encoder's and decoder's linear layers int8, torchao: the ``int8`` extra) or "auto"
+        (None): the fastest of them on this machine whose depth stays within 1% and poses
+        within 0.1° of fp32's, probed once per model and machine
+        (:mod:`d4rt.pipeline.precision`); fp32 where the hardware has no fast bf16 / int8.
+    autocast: the older switch: True is precision "bf16", False "fp32" (None: ``precision``).
     reference: the frame whose camera is the world.
     camera_grid: pixels per frame (h, w) the cameras are fitted on.
     robust_cameras: Huber IRLS pose fits.
@@ -96,6 +102,7 @@ MAP_FIELDS = ("resolution", "outputs", "maps", "map_sampling", "map_tolerance")
 class Options:
     device: torch.device | str | None = None
     autocast: bool | None = None
+    precision: str | None = None
     reference: int = 0
     camera_grid: tuple[int, int] = (16, 16)
     robust_cameras: bool = False
@@ -131,6 +138,7 @@ class Options:
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
             put(name, bool(getattr(self, name)))
+        requested(self.precision, self.autocast)  # a known precision, not contradicting autocast
         if not (_is_int(self.reference) and self.reference >= 0):
             raise ValueError(f"reference must be a frame index (an int >= 0), got {self.reference!r}")
         put("camera_grid", check_size(self.camera_grid, "camera_grid"))

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import time
 import warnings
 from dataclasses import replace
 from pathlib import PurePath
 
-from d4rt.device import default_autocast
 from d4rt.io.video import as_video
 from d4rt.model.loading import load_model
 from d4rt.pipeline.intrinsics import given_matrices
 from d4rt.pipeline.longvideo import plan_chunks
+from d4rt.pipeline import precision as precisions
 from d4rt.pipeline.options import Options, make_options, takes_options
 from d4rt.pipeline.scene import Scene
 from d4rt.pipeline.tracking import validate_points_txy
@@ -33,22 +34,36 @@ def _chunking(config, chunk_length, overlap) -> tuple[int, int]:
     return int(length), int(overlap)
 
 
-def prepare_model(model, device, autocast):
-    """(model on its device, autocast flag): ``model`` None or a name or path is loaded by
-    ``d4rt.load_model`` (None: the embedded default) on ``device`` (a torch.device; None:
-    CUDA if available); ``device`` None keeps a given model where it is; ``autocast`` None
-    picks bf16 where the device runs it fast (d4rt.device.default_autocast). The embedded
-    default says, once, that it is a demo model (:class:`d4rt.weights.EmbeddedModelWarning`)."""
+def prepare_model(model, device, autocast=None, precision=None):
+    """(the model to run, its :class:`~d4rt.pipeline.precision.Choice`): ``model`` None or a
+    name or path is loaded by ``d4rt.load_model`` (None: the embedded default) on ``device``
+    (a torch.device; None: CUDA if available); ``device`` None keeps a given model where it
+    is; ``precision`` / ``autocast`` as :func:`d4rt.pipeline.precision.choose` takes them
+    ("auto" probes the hardware's fast paths once per model and machine); an int8 choice
+    runs an int8 copy. The embedded default says, once, that it is a demo model
+    (:class:`d4rt.weights.EmbeddedModelWarning`)."""
     if model is None:
         warnings.warn(EMBEDDED_MODEL_NOTE, EmbeddedModelWarning, stacklevel=3)
     if model is None or isinstance(model, (str, PurePath)):
         model = load_model(model, device=device)
     elif device is not None and hasattr(model, "to"):
         model = model.to(device)
-    where = getattr(model, "device", None)
-    if autocast is None:
-        autocast = default_autocast(where) if where is not None else True
-    return model, bool(autocast)
+    where = getattr(model, "device", None)  # None: not a D4RT (a test oracle), bf16 under auto
+    choice = precisions.choose(model, where, precision, autocast, measure=lambda kind: _probe(model, kind))
+    return precisions.model_for(model, choice.precision), choice
+
+
+def _probe(model, precision: str):
+    """(the reconstruction of the probe clip in ``precision``, its seconds): run twice, the
+    second timed (the first pays for kernel set-up and weight casts)."""
+    def run():
+        return reconstruct(precisions.probe_video(), model, precision=precision, resolution=precisions.PROBE_GRID,
+                           outputs=("depth",), progress=False)
+
+    run()
+    start = time.perf_counter()
+    rec = run()
+    return rec, time.perf_counter() - start
 
 
 @takes_options()
@@ -63,8 +78,9 @@ def encode(video, model=None, *, options: Options | None = None, **changes) -> S
     model: a D4RT (or anything with encode/decode), or what :func:`d4rt.load_model` takes — a
     known name (``"opend4rt-48"``), a Hub repo id, a d4rt folder or an OpenD4RT checkpoint;
     None: the embedded default checkpoint.
-    The scene keeps its options (``scene.options``, with autocast and the chunking
-    resolved); the maps' ones are what its ``reconstruct()`` and ``maps()`` decode.
+    The scene keeps its options (``scene.options``, with the precision, autocast and the
+    chunking resolved; ``scene.precision`` says why that precision); the maps' ones are what
+    its ``reconstruct()`` and ``maps()`` decode.
     """
     options = make_options(encode, options, changes)
     frames = as_video(video, stride=options.stride, max_frames=options.max_frames)
@@ -72,10 +88,11 @@ def encode(video, model=None, *, options: Options | None = None, **changes) -> S
     if options.reference >= num_frames:
         raise ValueError(f"reference must be a frame index in [0, {num_frames - 1}], got {options.reference!r}")
     given_matrices(options.intrinsics, *frames.shape[:3])  # intrinsics out of range fail before the model loads
-    model, autocast = prepare_model(model, options.device, options.autocast)
+    model, choice = prepare_model(model, options.device, options.autocast, options.precision)
     length, overlap = _chunking(model.config, options.chunk_length, options.overlap)
-    options = replace(options, autocast=autocast, chunk_length=length, overlap=overlap)
-    scene = Scene(frames, model, options, plan_chunks(num_frames, length, overlap))
+    options = replace(options, autocast=choice.autocast, precision=choice.precision, chunk_length=length,
+                      overlap=overlap)
+    scene = Scene(frames, model, options, plan_chunks(num_frames, length, overlap), precision=choice)
     scene.grid()  # a map grid larger than the video fails here, before any encoding
     return scene
 

@@ -31,6 +31,7 @@ from d4rt.pipeline.maps import (
     sample_colors,
 )
 from d4rt.pipeline.options import Options
+from d4rt.pipeline.precision import Choice
 from d4rt.pipeline.tracking import SceneTracker, Tracker
 from d4rt.types import DenseTracks, Prediction, Queries, Reconstruction, Tracks
 
@@ -39,14 +40,17 @@ class Scene:
     """The encoded video (T,H,W,3) ``frames``: ask it anything, each answer decoded from it.
 
     Made by :func:`d4rt.encode` with its :class:`~d4rt.pipeline.options.Options`
-    ``options`` (autocast and the chunking resolved) and ``chunks`` ([start, stop) frame
+    ``options`` (precision, autocast and the chunking resolved), ``precision`` (the
+    :class:`~d4rt.pipeline.precision.Choice` behind them) and ``chunks`` ([start, stop) frame
     ranges). ``encodes`` counts the chunk encodings so far, ``map_queries`` the queries the
     last maps decoded; ``given_intrinsics`` (T,3,3)
     are the options' known intrinsics of every frame (None: estimated).
     """
 
-    def __init__(self, frames: np.ndarray, model, options: Options, chunks: list[tuple[int, int]]):
+    def __init__(self, frames: np.ndarray, model, options: Options, chunks: list[tuple[int, int]],
+                 precision: Choice | None = None):
         self.frames, self.model, self.options, self.chunks = frames, model, options, chunks
+        self.precision = precision
         self.given_intrinsics = given_matrices(options.intrinsics, *frames.shape[:3])
         self.encodes = self.map_queries = 0
         self._encoded: OrderedDict[int, object] = OrderedDict()
@@ -201,6 +205,7 @@ class Scene:
             reference=self.reference, video_size=self.video_size, grid=grid,
             camera_model=cams.camera_model, distortion=cams.distortion,
             metadata={"intrinsics": "estimated" if self.given_intrinsics is None else "given",
+                      **({} if self.options.precision is None else {"precision": self.options.precision}),
                       **({} if cams.camera_model == "pinhole" else {"lens": self.options.lens}),
                       **({} if cams.lens_rejected is None else {"lens_rejected": cams.lens_rejected}),
                       **self._alignment_report()},
