@@ -144,7 +144,10 @@ def _add_reconstruct_options(p: argparse.ArgumentParser, many: bool = False) -> 
     p.add_argument("--stride", type=_positive, default=1, help="read every n-th frame")
     p.add_argument("--max-frames", type=_positive, help="read at most this many frames")
     p.add_argument("--batch-size", type=_positive, help="queries per decoder batch")
-    p.add_argument("--fp32", action="store_true", help="disable bf16 autocast")
+    p.add_argument("--fp32", action="store_true", help="float32 (the same as --precision fp32)")
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16", "int8"),
+                   help="fp32, bf16 autocast or int8 (torchao: the int8 extra); auto (default): the fastest within "
+                        "1%% depth and 0.1° poses of fp32 on this machine (fp32 without fast bf16/int8 hardware)")
     p.add_argument("--robust-cameras", action="store_true", help="Huber IRLS pose fits")
     p.add_argument("--static-points", action="store_true",
                    help="camera fits and chunk alignment drop points that move (weights times 1 - motion probability)")
@@ -172,10 +175,10 @@ def _add_reconstruct_options(p: argparse.ArgumentParser, many: bool = False) -> 
 
 def _video_model(args, device):
     """The model of ``--model`` for a user's video; the embedded demo model says what it is
-    (as for ``model=None`` in the API: ``prepare_model``)."""
-    from d4rt.pipeline.reconstruct import prepare_model
+    (as for ``model=None`` in the API: ``given_model``); its precision is chosen by ``encode``."""
+    from d4rt.pipeline.reconstruct import given_model
 
-    return prepare_model(args.model, device, autocast=None)[0]
+    return given_model(args.model, device)
 
 
 def reconstruct_options(args, maps: bool = True):
@@ -188,7 +191,8 @@ def reconstruct_options(args, maps: bool = True):
                    **({} if args.map_tolerance is None else {"map_tolerance": args.map_tolerance}),
                    reference=args.reference, chunk_length=args.chunk_length, overlap=args.overlap,
                    stride=args.stride, max_frames=args.max_frames, batch_size=args.batch_size,
-                   autocast=False if args.fp32 else None, robust_cameras=args.robust_cameras,
+                   autocast=False if args.fp32 else None, precision=args.precision,
+                   robust_cameras=args.robust_cameras,
                    static_points=args.static_points, loop_closure=args.loop_closure,
                    square_pixels=not args.separate_focals, intrinsics=args.intrinsics, patches=args.patches,
                    camera_model=args.camera_model, lens=args.lens, progress=not args.quiet)
@@ -210,7 +214,9 @@ def _encode(args, options, video_path, points=None, model=None):
     given_matrices(options.intrinsics, *video.shape[:3])
     if model is None:
         model = _video_model(args, args.device)
-    return video, encode(video, model, options=replace(options, stride=1, max_frames=None))  # frames read
+    scene = encode(video, model, options=replace(options, stride=1, max_frames=None))  # frames read
+    print(scene.precision.line(), file=sys.stderr)
+    return video, scene
 
 
 def grid_points(num_frames: int, height: int, width: int, n: int = 16, t: int = 0) -> np.ndarray:
@@ -224,8 +230,8 @@ def grid_points(num_frames: int, height: int, width: int, n: int = 16, t: int = 
 #: the options of `d4rt reconstruct` that change its result (recorded with it; --device,
 #: --batch-size and --quiet do not)
 RESULT_OPTIONS = ("model", "resolution", "outputs", "map_sampling", "map_tolerance", "reference", "chunk_length",
-                  "overlap", "stride", "max_frames", "fp32", "robust_cameras", "static_points", "loop_closure",
-                  "separate_focals", "intrinsics", "camera_model", "lens", "patches",
+                  "overlap", "stride", "max_frames", "fp32", "precision", "robust_cameras", "static_points",
+                  "loop_closure", "separate_focals", "intrinsics", "camera_model", "lens", "patches",
                   "track_grid", "depth_float16")
 
 

@@ -73,8 +73,8 @@ def requested(precision: str | None, autocast: bool | None) -> str:
     if precision == "auto":
         return "bf16" if autocast else "fp32"
     if autocast != (precision == "bf16"):
-        raise ValueError(f"autocast={autocast} contradicts precision={precision!r} (autocast=True is bf16, "
-                         "False is fp32 or int8): pass one of them")
+        raise ValueError(f"autocast={autocast}{'' if autocast else ' (--fp32)'} contradicts precision={precision!r} "
+                         "(autocast=True is bf16, False is fp32 or int8): pass one of them")
     return precision
 
 
@@ -138,6 +138,7 @@ def pick(measured: dict) -> tuple[str, str]:
 
 _memory: dict[str, Choice] = {}
 _int8_models: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_int8_copies: weakref.WeakSet = weakref.WeakSet()
 
 
 def cache_file():
@@ -210,8 +211,9 @@ def choose(model, device: torch.device | None, precision: str | None = None, aut
 def model_for(model, precision: str):
     """The model that runs ``precision``: an int8 copy of ``model`` (made once per model and
     kept while it lives), else ``model`` itself."""
-    if precision != "int8":
+    if precision != "int8" or model in _int8_copies:
         return model
     if model not in _int8_models:
         _int8_models[model] = quantize_int8(model)
+        _int8_copies.add(_int8_models[model])
     return _int8_models[model]

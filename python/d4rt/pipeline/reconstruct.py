@@ -9,9 +9,9 @@ from pathlib import PurePath
 
 from d4rt.io.video import as_video
 from d4rt.model.loading import load_model
+from d4rt.pipeline import precision as precisions
 from d4rt.pipeline.intrinsics import given_matrices
 from d4rt.pipeline.longvideo import plan_chunks
-from d4rt.pipeline import precision as precisions
 from d4rt.pipeline.options import Options, make_options, takes_options
 from d4rt.pipeline.scene import Scene
 from d4rt.pipeline.tracking import validate_points_txy
@@ -34,20 +34,26 @@ def _chunking(config, chunk_length, overlap) -> tuple[int, int]:
     return int(length), int(overlap)
 
 
-def prepare_model(model, device, autocast=None, precision=None):
-    """(the model to run, its :class:`~d4rt.pipeline.precision.Choice`): ``model`` None or a
-    name or path is loaded by ``d4rt.load_model`` (None: the embedded default) on ``device``
-    (a torch.device; None: CUDA if available); ``device`` None keeps a given model where it
-    is; ``precision`` / ``autocast`` as :func:`d4rt.pipeline.precision.choose` takes them
-    ("auto" probes the hardware's fast paths once per model and machine); an int8 choice
-    runs an int8 copy. The embedded default says, once, that it is a demo model
+def given_model(model, device):
+    """``model`` None or a name or path loaded by ``d4rt.load_model`` (None: the embedded
+    default) on ``device`` (a torch.device; None: CUDA if available); ``device`` None keeps a
+    given model where it is. The embedded default says, once, that it is a demo model
     (:class:`d4rt.weights.EmbeddedModelWarning`)."""
     if model is None:
-        warnings.warn(EMBEDDED_MODEL_NOTE, EmbeddedModelWarning, stacklevel=3)
+        warnings.warn(EMBEDDED_MODEL_NOTE, EmbeddedModelWarning, stacklevel=4)
     if model is None or isinstance(model, (str, PurePath)):
-        model = load_model(model, device=device)
-    elif device is not None and hasattr(model, "to"):
-        model = model.to(device)
+        return load_model(model, device=device)
+    if device is not None and hasattr(model, "to"):
+        return model.to(device)
+    return model
+
+
+def prepare_model(model, device, autocast=None, precision=None):
+    """(the model to run, its :class:`~d4rt.pipeline.precision.Choice`): ``model`` as
+    :func:`given_model` makes it, in the precision ``precision`` / ``autocast`` ask for as
+    :func:`d4rt.pipeline.precision.choose` takes them ("auto" probes the hardware's fast
+    paths once per model and machine); an int8 choice runs an int8 copy."""
+    model = given_model(model, device)
     where = getattr(model, "device", None)  # None: not a D4RT (a test oracle), bf16 under auto
     choice = precisions.choose(model, where, precision, autocast, measure=lambda kind: _probe(model, kind))
     return precisions.model_for(model, choice.precision), choice
