@@ -6,6 +6,7 @@ estimate printed a few batches in (``d4rt: maps ... about N s``) with the decode
 
     PYTHONPATH=python python benchmarks/estimate.py --max-frames 40 ../shared/data/videos/*.mp4
     PYTHONPATH=python python benchmarks/estimate.py --model opend4rt-48 video.mp4
+    PYTHONPATH=python python benchmarks/estimate.py --map-sampling adaptive --max-frames 8 video.mp4
 """
 
 from __future__ import annotations
@@ -21,19 +22,20 @@ import d4rt
 from d4rt.weights import EmbeddedModelWarning
 
 
-def measure(video: str, model, max_frames: int | None) -> tuple[float, float]:
-    """(estimated s, actual s) of the maps of ``video`` (its first ``max_frames``)."""
-    scene = d4rt.encode(video, model, max_frames=max_frames)
+def measure(video: str, model, max_frames: int | None, map_sampling: str = "dense") -> tuple[float, float, int]:
+    """(estimated s, actual s, queries decoded) of the maps of ``video`` (its first
+    ``max_frames``), every pixel decoded or adaptive (``map_sampling``)."""
+    scene = d4rt.encode(video, model, max_frames=max_frames, map_sampling=map_sampling)
     scene.cameras()
     captured = io.StringIO()
     start = time.perf_counter()
     with contextlib.redirect_stderr(captured):
         scene.maps()
     took = time.perf_counter() - start
-    found = re.search(r"M queries, about (\d+) s at", captured.getvalue())
+    found = re.search(r"M (?:adaptive )?queries(?: \(dense: [\d.]+ M\))?, about (\d+) s at", captured.getvalue())
     if found is None:
         raise RuntimeError(f"{video}: no estimate printed (a decode shorter than the probe?)")
-    return float(found.group(1)), took
+    return float(found.group(1)), took, scene.map_queries
 
 
 def main() -> None:
@@ -41,13 +43,14 @@ def main() -> None:
     parser.add_argument("videos", nargs="+")
     parser.add_argument("--max-frames", type=int, default=None, help="read at most this many frames")
     parser.add_argument("--model", default=None, help="what d4rt.load_model takes (default: the embedded model)")
+    parser.add_argument("--map-sampling", default="dense", choices=("dense", "adaptive"))
     args = parser.parse_args()
     warnings.simplefilter("ignore", EmbeddedModelWarning)
     model = d4rt.load_model(args.model)
-    print(f"{'video':<28} {'estimate s':>10} {'actual s':>9} {'estimate/actual':>16}")
+    print(f"{'video':<28} {'queries':>9} {'estimate s':>10} {'actual s':>9} {'estimate/actual':>16}")
     for video in args.videos:
-        estimate, took = measure(video, model, args.max_frames)
-        print(f"{video:<28} {estimate:>10.0f} {took:>9.1f} {estimate / took:>16.2f}", flush=True)
+        estimate, took, queries = measure(video, model, args.max_frames, args.map_sampling)
+        print(f"{video:<28} {queries:>9,} {estimate:>10.0f} {took:>9.1f} {estimate / took:>16.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ from d4rt.model.flops import flops_per_clip, flops_per_query
 from d4rt.model.quantize import int8_available, quantize_int8
 from d4rt.pipeline import precision as precisions
 from d4rt.weights import EmbeddedModelWarning
-from model import matmul_flops, random_queries
+from model import matmul_flops, random_queries, timed
 
 PATHS = ("fp32", "bf16", "int8", "int8-wo")
 #: (frames, decoder queries) per preset: giant small enough for minutes on 2 cores
@@ -69,18 +69,6 @@ def peak(path: str, n: int = 2048, seconds: float = 0.3) -> float:
     return best
 
 
-def best_time(fn, warm, repeats: int) -> float:
-    """Best of ``repeats`` timed calls of ``fn`` after one call of ``warm`` (a smaller input:
-    it pays for kernel set-up and weight casts, not for the size)."""
-    warm()
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
-
-
 def raw_errors(ref: dict, out: dict) -> dict:
     """Mean relative error of the raw decoder's P_z and |P| against fp32's."""
     p, r = out["points"].float(), ref["points"].float()
@@ -104,13 +92,13 @@ def bench(name: str, model: D4RT, paths, frames: int, queries: int, repeats: int
         m = path_model(model, path)
         autocast = path == "bf16"
         top = peak(path)
-        enc_s = best_time(lambda m=m, a=autocast: m.encode(clip, autocast=a),
-                          lambda m=m, a=autocast: m.encode(warm_clip, autocast=a), repeats)
+        enc_s = timed(lambda m=m, a=autocast: m.encode(clip, autocast=a), repeats,
+                      lambda m=m, a=autocast: m.encode(warm_clip, autocast=a))
         enc_frac = flops_per_clip(cfg, frames) / enc_s / top
         scene = m.encode(clip, autocast=autocast)
         top = peak(path)
-        dec_s = best_time(lambda m=m, s=scene, a=autocast: m.decode(s, q, batch_size=queries, autocast=a),
-                          lambda m=m, s=scene, a=autocast: m.decode(s, q[:64], autocast=a), repeats)
+        dec_s = timed(lambda m=m, s=scene, a=autocast: m.decode(s, q, batch_size=queries, autocast=a), repeats,
+                      lambda m=m, s=scene, a=autocast: m.decode(s, q[:64], autocast=a))
         dec_frac = flops_per_query(cfg, scene.F.shape[1]) * queries / dec_s / top
         raw = m.decode(scene, q, batch_size=queries, autocast=autocast, raw=True)
         ref_raw = raw if ref_raw is None else ref_raw
@@ -142,8 +130,8 @@ def efficiency(model: D4RT, path: str, batch: int, repeats: int) -> None:
     scene = m.encode(clip, autocast=autocast)
     q = random_queries(batch, 16)
     top = peak(path)
-    sec = best_time(lambda: m.decode(scene, q, batch_size=batch, autocast=autocast),
-                    lambda: m.decode(scene, q[:batch // 8], autocast=autocast), repeats)
+    sec = timed(lambda: m.decode(scene, q, batch_size=batch, autocast=autocast), repeats,
+                lambda: m.decode(scene, q[:batch // 8], autocast=autocast))
     flops = flops_per_query(model.config, scene.F.shape[1]) * batch / sec
     after = peak(path)
     print(f"\nbase decoder, {path} (auto's pick here), 16 frames, {batch} queries: {batch / sec:,.0f} q/s = "

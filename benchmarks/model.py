@@ -35,9 +35,10 @@ def matmul_flops(dtype: torch.dtype, n: int = 2048, seconds: float = 1.0) -> flo
     return best
 
 
-def timed(fn, repeats: int) -> float:
-    """Best wall time of ``repeats`` calls (after one warm-up call)."""
-    fn()
+def timed(fn, repeats: int, warm=None) -> float:
+    """Best wall time of ``repeats`` calls (after one warm-up call of ``warm``, default
+    ``fn``: a smaller input pays for kernel set-up and weight casts too)."""
+    (warm or fn)()
     best = float("inf")
     for _ in range(repeats):
         t = time.perf_counter()
