@@ -6,8 +6,8 @@ Paths: fp32; bf16 (autocast); int8 — d4rt's ``precision="int8"``: torchao int8
 activations x int8 weights in the encoder's and decoder's linear layers
 (``d4rt.model.quantize``); int8-wo — torchao int8 weight-only (float matmuls), for
 comparison. Each figure is also a fraction of its path's matmul peak measured right before
-it: an n=2048 matmul in fp32 / bf16, and for the int8 paths a 2048x2048 Linear on 2048 rows
-quantized the same way (the library's own int8 matmul).
+it: a 2048→2048 Linear on 2048 rows run as the path runs its layers (fp32, bf16 autocast,
+quantized the same way: the library's own int8 matmul).
 
 Errors vs fp32: the embedded model reconstructs the first frames of a real video
 (``d4rt.reconstruct``: mean relative depth error, largest camera rotation error, and the
@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import time
 import warnings
 
 import torch
@@ -36,7 +35,7 @@ from d4rt.model.flops import flops_per_clip, flops_per_query
 from d4rt.model.quantize import int8_available, quantize_int8
 from d4rt.pipeline import precision as precisions
 from d4rt.weights import EmbeddedModelWarning
-from model import matmul_flops, random_queries, timed
+from model import random_queries, timed
 
 PATHS = ("fp32", "bf16", "int8", "int8-wo")
 #: (frames, decoder queries) per preset: giant small enough for minutes on 2 cores
@@ -53,20 +52,13 @@ def path_model(model: D4RT, path: str) -> D4RT:
 
 
 def peak(path: str, n: int = 2048, seconds: float = 0.3) -> float:
-    """FLOP/s of ``path``'s matmul: n×n matmuls (fp32, bf16), or an n→n Linear on n rows
-    quantized as the path does (int8)."""
-    if path in ("fp32", "bf16"):
-        return matmul_flops(torch.float32 if path == "fp32" else torch.bfloat16, n, seconds)
-    layer = path_model(torch.nn.Sequential(torch.nn.Linear(n, n)), path)
+    """FLOP/s of ``path``'s matmul: an n→n Linear on n rows run as the path runs its layers
+    (fp32; bf16 autocast; quantized for int8). A bare bf16 ``a @ b`` is no reference on a CPU
+    without bf16 hardware: it takes a slow generic kernel that autocast's linear avoids."""
+    layer = path_model(torch.nn.Sequential(torch.nn.Linear(n, n)).eval(), path)
     x = torch.randn(n, n, generator=torch.Generator().manual_seed(0))
-    with torch.no_grad():
-        layer(x)
-        best, end = 0.0, time.perf_counter() + seconds
-        while time.perf_counter() < end:
-            t = time.perf_counter()
-            layer(x)
-            best = max(best, 2 * n**3 / (time.perf_counter() - t))
-    return best
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=path == "bf16"):
+        return 2 * n**3 / timed(lambda: layer(x), max(1, round(seconds / 0.05)))
 
 
 def raw_errors(ref: dict, out: dict) -> dict:
