@@ -23,12 +23,13 @@ def video_dir(tmp_path_factory):
     return folder
 
 
-def test_reconstruct_writes_every_output(tmp_path, checkpoint, video_dir):
+def test_reconstruct_writes_every_output(tmp_path, checkpoint, video_dir, capsys):
     out = tmp_path / "out"
     assert main(["reconstruct", str(video_dir), "-o", str(out), "--model", str(checkpoint),
-                 "--track-grid", "4", "--quiet"]) == 0
+                 "--track-grid", "4", "--quiet", "--precision", "fp32"]) == 0
+    assert "d4rt: precision fp32 (asked for)" in capsys.readouterr().err.splitlines()
     rec = load_reconstruction(out / "reconstruction.npz")
-    assert rec.depth.shape == (6, 24, 32) and rec.video_size == (24, 32)
+    assert rec.depth.shape == (6, 24, 32) and rec.video_size == (24, 32) and rec.metadata["precision"] == "fp32"
     ply = read_ply(out / "points.ply")
     assert len(ply["x"]) > 0 and "confidence" in ply
     assert {p.name for p in (out / "colmap").iterdir()} == {"cameras.txt", "images.txt", "points3D.txt", "images"}
