@@ -215,7 +215,8 @@ def _encode(args, options, video_path, points=None, model=None):
     if model is None:
         model = _video_model(args, args.device)
     scene = encode(video, model, options=replace(options, stride=1, max_frames=None))  # frames read
-    print(scene.precision.line(), file=sys.stderr)
+    if options.progress:  # as the maps' time estimate: not under --quiet (an error stays one line)
+        print(scene.precision.line(), file=sys.stderr)
     return video, scene
 
 

@@ -26,8 +26,8 @@ def video_dir(tmp_path_factory):
 def test_reconstruct_writes_every_output(tmp_path, checkpoint, video_dir, capsys):
     out = tmp_path / "out"
     assert main(["reconstruct", str(video_dir), "-o", str(out), "--model", str(checkpoint),
-                 "--track-grid", "4", "--quiet", "--precision", "fp32"]) == 0
-    assert "d4rt: precision fp32 (asked for)" in capsys.readouterr().err.splitlines()
+                 "--track-grid", "4", "--precision", "fp32"]) == 0
+    assert "d4rt: precision fp32 (asked for)" in capsys.readouterr().err.splitlines()  # not under --quiet
     rec = load_reconstruction(out / "reconstruction.npz")
     assert rec.depth.shape == (6, 24, 32) and rec.video_size == (24, 32) and rec.metadata["precision"] == "fp32"
     ply = read_ply(out / "points.ply")
