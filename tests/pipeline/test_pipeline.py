@@ -239,7 +239,7 @@ def test_options_are_validated_once_when_made(clip):
     model = OracleModel(clip)
     scene = d4rt.encode(clip.video, model, options=options, reference=2, progress=False)
     assert scene.options == dataclasses.replace(options, reference=2, progress=False, chunk_length=8, overlap=2,
-                                                autocast=True)  # the oracle's clip: 8 frames
+                                                autocast=True, precision="bf16")  # the oracle's clip: 8 frames
     rec = scene.reconstruct()
     assert rec.depth is None and rec.points.shape == (8, 6, 8, 3) and rec.grid == (6, 8)
     assert scene.reconstruct(outputs="depth", resolution="original").depth.shape == (8, 40, 56)
