@@ -247,6 +247,7 @@ class Streamer:
             reference=self.options.reference, video_size=self.video_size, grid=self.grid,
             camera_model=cameras.camera_model, distortion=cameras.distortion,
             metadata={"intrinsics": "given" if given else "estimated",
+                      **({} if self.options.precision is None else {"precision": self.options.precision}),
                       **({} if cameras.camera_model == "pinhole" else {"lens": self.options.lens}),
                       **({} if cameras.lens_rejected is None else {"lens_rejected": cameras.lens_rejected})})
 
@@ -294,6 +295,7 @@ class Stream:
         self.frames, self.model, self.options = frames, model, options
         self.points, self.dense, self.tracks_per_batch, self.resume = points, dense, tracks_per_batch, resume
         self._chunker = self._streamer = None
+        self.precision = None  # the precision's Choice, from the first frame on
         self._steps = self._run()
 
     def __iter__(self) -> Stream:
@@ -314,7 +316,7 @@ class Stream:
         video_size = _check_size(frame)
         if self.points is not None:
             _check_points_inside(self.points, video_size)
-        self.model, self.options = _stream_model(self.model, self.options, video_size)
+        self.model, self.options, self.precision = _stream_model(self.model, self.options, video_size)
         if self.frames.realtime and self.frames.max_lag is None:
             self.frames.max_lag = self.options.chunk_length  # frames waiting past one chunk are dropped
         self._chunker = _Chunker(self.options.chunk_length, self.options.overlap)
@@ -357,16 +359,18 @@ class Stream:
 
 
 def _stream_model(model, options: Options, video_size: tuple[int, int]):
-    """(model, options with autocast and the chunking resolved), the options checked against
-    the stream's frame size and the model's clip first."""
+    """(model, options with the precision and the chunking resolved, the precision's
+    :class:`~d4rt.pipeline.precision.Choice`), the options checked against the stream's frame
+    size and the model's clip first."""
     rows = options.intrinsics
     given_matrices(rows if rows is None else rows[:1], 1, *video_size)  # out of range: before the model loads
-    model, autocast = prepare_model(model, options.device, options.autocast)
+    model, choice = prepare_model(model, options.device, options.autocast, options.precision)
     length, overlap = _chunking(model.config, options.chunk_length, options.overlap)
     if options.reference >= length:
         raise ValueError(f"reference must be a frame of the stream's first chunk, in [0, {length - 1}], "
                          f"got {options.reference}")
-    return model, replace(options, autocast=autocast, chunk_length=length, overlap=overlap)
+    return model, replace(options, autocast=choice.autocast, precision=choice.precision, chunk_length=length,
+                          overlap=overlap), choice
 
 
 def _answer(streamer: Streamer, chunk, source) -> StreamStep:
