@@ -30,8 +30,8 @@ LAYERS = (
     ("d4rt.pipeline", "d4rt.data", "d4rt.testing"),
     # training | evaluation (benchmark readers, metrics, runs through the pipeline)
     ("d4rt.train", "d4rt.eval"),
-    # a reconstruction's output folder (files + pictures + aligned trajectory) | many videos
-    ("d4rt.outputs", "d4rt.batch"),
+    # a reconstruction's output folder (files + pictures + aligned trajectory) | a stream's | many videos
+    ("d4rt.outputs", "d4rt.stream_outputs", "d4rt.batch"),
     ("d4rt.viewer", "d4rt.demo"),
     ("d4rt.cli",),
     ("d4rt", "d4rt.__main__"),

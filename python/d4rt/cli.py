@@ -284,11 +284,11 @@ def cmd_reconstruct(args) -> int:
 
 
 def cmd_stream(args) -> int:
-    """``d4rt stream SOURCE -o OUT``: each chunk's outputs written as it is done (d4rt.io.stream_folder)."""
+    """``d4rt stream SOURCE -o OUT``: each chunk's outputs written as it is done (d4rt.stream_outputs)."""
     from d4rt.io import folders
     from d4rt.io.sources import is_live
-    from d4rt.io.stream_folder import AlreadyComplete, StreamWriter
     from d4rt.pipeline.stream import stream
+    from d4rt.stream_outputs import AlreadyComplete, StreamWriter
 
     options = reconstruct_options(args)
     record = {"source": str(args.video), "live": is_live(args.video, args.realtime),

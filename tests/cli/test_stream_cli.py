@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from d4rt.io.stream_folder import INDEX, read_index, read_stream
+from d4rt.atomic import atomic_path, recorded_in
+from d4rt.stream_outputs import INDEX, read_index, read_stream
 
-PYTHON = os.path.join(os.path.dirname(__file__), "..", "..", "python")
 FAST = ["--resolution", "8x8", "--device", "cpu", "--quiet"]
 
 
 def _env():
-    return {**os.environ, "PYTHONPATH": os.path.abspath(PYTHON) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return dict(os.environ)  # d4rt as this test imports it: installed, or PYTHONPATH's
 
 
 def _d4rt(*args, **kwargs):
@@ -116,7 +116,8 @@ def test_a_killed_stream_leaves_its_complete_chunks_and_reruns_to_the_uninterrup
 def test_an_unfinished_stream_of_a_live_source_is_refused_never_replaced(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
-    (out / INDEX).write_text(json.dumps({"source": "rtsp://camera/live", "live": True, "complete": False}))
+    with recorded_in(out), atomic_path(out / INDEX) as tmp:  # as a killed live stream left it
+        tmp.write_text(json.dumps({"source": "rtsp://camera/live", "live": True, "complete": False}))
     frames = tmp_path / "frames"
     _write_folder(frames, _frames(4))
     run = _d4rt("stream", frames, "-o", out, *FAST)

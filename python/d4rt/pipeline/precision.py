@@ -22,7 +22,7 @@ import os
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib.metadata import version
+from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
 import torch
@@ -146,8 +146,16 @@ def cache_file():
 
 
 def _cache_key(model: D4RT, device: torch.device) -> str:
-    ao = "torchao " + (version("torchao") if int8_available() else "none")
+    ao = "torchao " + _installed_version("torchao")
     return f"{fingerprint(model)} | {machine_name(device)} | {ao} | {DEPTH_BOUND} {POSE_BOUND_DEG} {PROBE_SIZE}"
+
+
+def _installed_version(package: str) -> str:
+    """``package``'s installed version, or "none"."""
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return "none"
 
 
 def _read_cache() -> dict:
