@@ -202,13 +202,19 @@ def _ffmpeg(source: str, *, fps: float | None = None, follow: bool = False, time
         _wait_for_data(Path(source), timeout)
         params += ["-follow", "1", "-rw_timeout", str(int(timeout * 1e6)), "-probesize", "5000",
                    "-analyzeduration", "200000"]
-    reader = imageio_ffmpeg.read_frames(source, input_params=params,
-                                        output_params=[] if fps is None else ["-r", f"{fps:g}"])
-    try:
-        meta = next(reader)
-    except (OSError, RuntimeError, StopIteration) as error:
-        reason = next((line.strip() for line in str(error).splitlines() if line.strip()), type(error).__name__)
-        raise ValueError(f"cannot read video {source!r}: ffmpeg could not open it ({reason})") from None
+    deadline = time.monotonic() + timeout
+    while True:
+        reader = imageio_ffmpeg.read_frames(source, input_params=params,
+                                            output_params=[] if fps is None else ["-r", f"{fps:g}"])
+        try:
+            meta = next(reader)
+            break
+        except (OSError, RuntimeError, StopIteration) as error:
+            if follow and time.monotonic() < deadline:  # a file just begun: too little of it to open yet
+                time.sleep(10 * POLL_SECONDS)
+                continue
+            reason = next((line.strip() for line in str(error).splitlines() if line.strip()), type(error).__name__)
+            raise ValueError(f"cannot read video {source!r}: ffmpeg could not open it ({reason})") from None
     width, height = meta["size"]
     try:
         for data in reader:
