@@ -12,6 +12,7 @@ import numpy as np
 
 from d4rt.confidence import QUANTILE, filter_record
 from d4rt.extras import install_hint
+from d4rt.geometry import invert_rigid
 from d4rt.model.loading import load_model, model_identity
 
 
@@ -285,10 +286,11 @@ def cmd_reconstruct(args) -> int:
 
 def cmd_stream(args) -> int:
     """``d4rt stream SOURCE -o OUT``: each chunk's outputs written as it is done (d4rt.stream_outputs)."""
+    from d4rt.atomic import recorded_in
     from d4rt.io import folders
     from d4rt.io.sources import is_live
     from d4rt.pipeline.stream import stream
-    from d4rt.stream_outputs import AlreadyComplete, StreamWriter
+    from d4rt.stream_outputs import SPOOL, AlreadyComplete, StreamWriter
 
     options = reconstruct_options(args)
     record = {"source": str(args.video), "live": is_live(args.video, args.realtime),
@@ -302,23 +304,39 @@ def cmd_stream(args) -> int:
             return 0
         steps = stream(args.video, _video_model(args, args.device), points=args.points, dense=args.dense,
                        follow=args.follow, timeout=args.timeout, realtime=args.realtime or None, fps=args.fps,
-                       max_lag=args.max_lag, resume=writer.resume, options=options)
+                       max_lag=args.max_lag, resume=writer.resume, spool=Path(args.output) / SPOOL, options=options)
         recording, path = (_live_view(args) if args.view else None), []
-        for step in steps:
-            writer.write(step, steps.state())
-            if recording is not None:
-                from d4rt.viewer import log_reconstruction
-
-                path.extend(step.reconstruction.cam_to_world[:, :3, 3])
-                log_reconstruction(step.reconstruction, None if step.tracks is None else step.tracks.tracks,
-                                   recording=recording, first_frame=int(step.frames[0]), camera_path=np.array(path))
-            if not args.quiet:
-                latency = step.done - step.arrived
-                print(f"d4rt: chunk {step.chunk}: frames {step.frames[0]}-{step.frames[-1]}, latency "
-                      f"{latency.min():.1f}-{latency.max():.1f} s", file=sys.stderr, flush=True)
+        with recorded_in(args.output):  # the frames loop closure spools are d4rt's
+            for step in steps:
+                writer.write(step, steps.state())
+                _show_step(step, args, recording, path)
         writer.finish()
     print(f"wrote {writer.frames} frames in {writer.chunks} chunks to {args.output}")
     return 0
+
+
+def _show_step(step, args, recording, path: list) -> None:
+    """One step of ``d4rt stream``: logged to the live viewer (the camera path so far in
+    ``path``, corrected by a loop closure), said on stderr."""
+    if step.correction is not None:
+        path[:] = list(invert_rigid(step.correction.world_to_cam)[:, :3, 3])
+    if recording is not None:
+        from d4rt.viewer import log_reconstruction
+
+        path.extend(step.reconstruction.cam_to_world[:, :3, 3])
+        log_reconstruction(step.reconstruction, None if step.tracks is None else step.tracks.tracks,
+                           recording=recording, first_frame=int(step.frames[0]), camera_path=np.array(path))
+    if args.quiet:
+        return
+    latency = step.done - step.arrived
+    print(f"d4rt: chunk {step.chunk}: frames {step.frames[0]}-{step.frames[-1]}, latency "
+          f"{latency.min():.1f}-{latency.max():.1f} s", file=sys.stderr, flush=True)
+    if step.correction is not None:
+        report = step.correction.report
+        loops = ", ".join(f"{i}-{j}" for i, j in (loop["chunks"] for loop in report["loops"]))
+        print(f"d4rt: chunk {step.chunk} closed a loop (chunks {loops}): frames 0-{len(step.correction.frames) - 1} "
+              f"corrected, up to {report['correction']['max_rotation_deg']:.2f}° "
+              f"(corrections/correction_{step.chunk:05d}.npz)", file=sys.stderr, flush=True)
 
 
 def _live_view(args):

@@ -5,10 +5,16 @@ Each step of :func:`d4rt.stream` adds, every file written atomically and recorde
 :class:`~d4rt.types.Reconstruction` of its frames, ``metadata["frames"]`` their first and
 stop), ``points/points_NNNNN.ply`` (its confident world points), ``depth/depth_NNNNNN.png``
 per frame, ``tracks/tracks_NNNNN.npz`` and ``dense/dense_NNNNN.npz`` (the tracks on its
-frames, with their ids) when asked; then ``trajectory.txt`` (every frame so far, TUM
-``frame tx ty tz qx qy qz qw``, camera to world), ``state.npz`` (what continues the stream:
+frames, with their ids) when asked; with ``--loop-closure``, ``frames/frames_NNNNNN.npy``
+(the step's new frames, which later loops are verified on; removed when the stream ends) and,
+when the step closed a loop, ``corrections/correction_NNNNN.npz`` (the
+:class:`~d4rt.pipeline.stream_loops.StreamCorrection` of every earlier frame); then
+``trajectory.txt`` (every frame so far, TUM ``frame tx ty tz qx qy qz qw``, camera to world,
+earlier frames as the last correction put them), ``state.npz`` (what continues the stream:
 :meth:`d4rt.pipeline.stream.Stream.state`) and last ``stream.json`` (what it was made from,
-the chunks and frames complete, ``complete`` once the stream ended). A killed stream leaves
+the chunks and frames complete, the chunk of the last correction, ``complete`` once the
+stream ended). The per-chunk files stay as their step gave them: :func:`read_stream`
+applies the last correction. A killed stream leaves
 a readable folder up to its last complete chunk (:func:`read_stream` reads what
 ``stream.json`` lists), and a re-run of the same source and options goes on from there
 (the source read again from its start, the frames done skipped); a stream of a live source
@@ -18,21 +24,25 @@ a readable folder up to its last complete chunk (:func:`read_stream` reads what
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from d4rt.atomic import atomic_path, check_writable, clear, recorded_in
+from d4rt.atomic import atomic_path, check_writable, clear, discard, recorded_in
+from d4rt.geometry import invert_rigid
 from d4rt.io.export import confident_points, load_reconstruction, save_reconstruction, write_ply
+from d4rt.pipeline.stream_loops import StreamCorrection
 from d4rt.transforms import matrix_to_quaternion
 from d4rt.types import Reconstruction, Tracks
 from d4rt.viz import colorize, write_png
 
-INDEX, STATE = "stream.json", "state.npz"
+INDEX, STATE, SPOOL = "stream.json", "state.npz", "frames"
 #: every file a stream folder holds (globs), the index last
 STREAM_FILES = ("chunks/chunk_*.npz", "points/points_*.ply", "depth/depth_*.png", "tracks/tracks_*.npz",
-                "dense/dense_*.npz", "trajectory.txt", STATE, INDEX)
+                "dense/dense_*.npz", f"{SPOOL}/frames_*.npy", "corrections/correction_*.npz", "trajectory.txt",
+                STATE, INDEX)
 
 
 class AlreadyComplete(Exception):
@@ -52,6 +62,7 @@ class StreamWriter:
                 check_writable(path)
         self.chunks, self.frames, self.poses = 0, 0, []
         self.depth_range: tuple[float, float] | None = None
+        self.correction: int | None = None  # the chunk of the last correction
         self.resume = self._earlier()
         if self.resume is None:
             clear(self.out)
@@ -71,10 +82,10 @@ class StreamWriter:
                              "which cannot be read again to go on: choose another output folder (or move that one)")
         if not same or not (self.out / STATE).is_file():
             return None
-        with np.load(self.out / STATE) as saved:
-            state = dict(saved)
+        state = _read_state(self.out / STATE)
         self.chunks, self.frames = int(state["chunks"]), int(state["chunker.emitted_stop"])
         self.depth_range = None if "depth_range" not in index else tuple(index["depth_range"])
+        self.correction = index.get("correction")
         lines = (self.out / "trajectory.txt").read_text().splitlines(keepends=True)[1:]
         self.poses = lines[:self.frames]
         return state
@@ -85,7 +96,8 @@ class StreamWriter:
         out, k, rec = self.out, step.chunk, step.reconstruction
         first = int(step.frames[0])
         with recorded_in(out):
-            rec = replace(rec, metadata=rec.metadata | {"frames": [first, int(step.frames[-1]) + 1]})
+            rec = replace(rec, metadata=rec.metadata | {"frames": [first, int(step.frames[-1]) + 1],
+                                                        "source_frames": step.source_frames.tolist()})
             save_reconstruction(rec, out / "chunks" / f"chunk_{k:05d}.npz")
             if rec.points is not None and rec.confidence is not None:
                 write_ply(out / "points" / f"points_{k:05d}.ply", *confident_points(rec))
@@ -94,6 +106,10 @@ class StreamWriter:
             for name, found in (("tracks", step.tracks), ("dense", step.dense_tracks)):
                 if found is not None:
                     _save_tracks(out / name / f"{name}_{k:05d}.npz", found.ids, found.tracks)
+            if step.correction is not None:
+                _save_correction(out / "corrections" / f"correction_{k:05d}.npz", step.correction)
+                self.poses[:first] = _tum_lines(invert_rigid(step.correction.world_to_cam), 0)
+                self.correction = k
             self.poses.extend(_tum_lines(rec.cam_to_world, first))
             with atomic_path(out / "trajectory.txt") as tmp:
                 tmp.write_text("# frame tx ty tz qx qy qz qw (camera to world)\n" + "".join(self.poses))
@@ -105,9 +121,11 @@ class StreamWriter:
             self._index(complete=False)
 
     def finish(self) -> None:
-        """Mark the stream complete (it ended)."""
+        """Mark the stream complete (it ended), then remove the frames loop closure kept."""
         with recorded_in(self.out):
             self._index(complete=True)
+        for path in sorted((self.out / SPOOL).glob("frames_*.npy")):
+            discard(path)
 
     def _depth_images(self, depth: np.ndarray, first: int) -> None:
         if self.depth_range is None:  # one colour range for the whole stream, the first chunk's
@@ -122,7 +140,29 @@ class StreamWriter:
     def _index(self, complete: bool) -> None:
         with atomic_path(self.out / INDEX) as tmp:
             tmp.write_text(json.dumps({**self.record, "chunks": self.chunks, "frames": self.frames,
-                                       "complete": complete, "depth_range": self.depth_range}, indent=1))
+                                       "complete": complete, "depth_range": self.depth_range,
+                                       "correction": self.correction}, indent=1))
+
+
+#: what every state.npz holds (Stream.state): without them a stream cannot go on
+STATE_KEYS = ("chunks", "chunker.count", "chunker.emitted_stop", "chunker.window", "previous_frames",
+              "previous_range", "chained_scale", "to_reference")
+
+
+def _read_state(path: Path) -> dict:
+    """The arrays of a stream folder's ``state.npz``; ValueError naming it when it cannot be
+    read or lacks what a stream goes on from (it is written atomically: damaged by another hand)."""
+    try:
+        with np.load(path) as saved:
+            state = dict(saved)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise ValueError(f"{path} cannot be read ({error}): the stream cannot go on from it; remove the folder "
+                         "to start again, or choose another output folder") from None
+    missing = [k for k in STATE_KEYS if k not in state]
+    if missing:
+        raise ValueError(f"{path} lacks {', '.join(missing)}: it is no state a d4rt stream wrote; remove the "
+                         "folder to start again, or choose another output folder")
+    return state
 
 
 def _tum_lines(cam_to_world: np.ndarray, first: int) -> list[str]:
@@ -131,6 +171,20 @@ def _tum_lines(cam_to_world: np.ndarray, first: int) -> list[str]:
         w, x, y, z = matrix_to_quaternion(pose[:3, :3])
         lines.append(f"{first + t} {' '.join(f'{v:.9g}' for v in (*pose[:3, 3], x, y, z, w))}\n")
     return lines
+
+
+def _save_correction(path: Path, correction: StreamCorrection) -> None:
+    arrays = {k: v for k, v in correction.__dict__.items() if k != "report"}
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays, report=json.dumps(correction.report))
+
+
+def read_correction(path: str | Path) -> StreamCorrection:
+    """The :class:`~d4rt.pipeline.stream_loops.StreamCorrection` of a ``correction_*.npz``."""
+    with np.load(path) as saved:
+        arrays = {k: saved[k] for k in saved.files if k != "report"}
+        return StreamCorrection(**arrays, report=json.loads(str(saved["report"])))
 
 
 def _save_tracks(path: Path, ids: np.ndarray, tracks: Tracks) -> None:
@@ -149,23 +203,31 @@ def read_index(out: str | Path) -> dict:
     return json.loads(path.read_text())
 
 
-def read_stream(out: str | Path) -> tuple[Reconstruction, dict[str, tuple[np.ndarray, Tracks]]]:
+def read_stream(out: str | Path, corrected: bool = True) -> tuple[Reconstruction, dict[str, tuple[np.ndarray, Tracks]]]:
     """(the Reconstruction of every frame written so far, {"tracks" / "dense": (ids, Tracks)
-    over those frames, NaN / 0 where a track was not alive}) of a stream folder."""
+    over those frames, NaN / 0 where a track was not alive}) of a stream folder; with
+    ``corrected``, the last loop closure's correction applied (cameras, depth, points,
+    tracks), else each chunk as its step gave it."""
     out = Path(out)
-    chunks = [load_reconstruction(out / "chunks" / f"chunk_{k:05d}.npz") for k in range(read_index(out)["chunks"])]
+    index = read_index(out)
+    chunks = [load_reconstruction(out / "chunks" / f"chunk_{k:05d}.npz") for k in range(index["chunks"])]
     if not chunks:
         raise ValueError(f"the stream folder {out} holds no complete chunk yet")
     names = [n for n in ("depth", "confidence", "normals", "points", "colors", "motion", "intrinsics",
                          "world_to_cam", "camera_ok", "distortion") if getattr(chunks[0], n) is not None]
     rec = replace(chunks[0], **{n: np.concatenate([getattr(c, n) for c in chunks]) for n in names},
-                  metadata={k: v for k, v in chunks[0].metadata.items() if k != "frames"})
+                  metadata={k: v for k, v in chunks[0].metadata.items() if k not in ("frames", "source_frames")}
+                  | {"source_frames": [n for c in chunks for n in c.metadata["source_frames"]]})
     frames = sum(len(c.world_to_cam) for c in chunks)
     tracks = {}
     for name in ("tracks", "dense"):
         files = [out / name / f"{name}_{k:05d}.npz" for k in range(len(chunks))]
         if all(f.is_file() for f in files):
             tracks[name] = _joined([np.load(f) for f in files], [c.metadata["frames"][0] for c in chunks], frames)
+    if corrected and index.get("correction") is not None:
+        correction = read_correction(out / "corrections" / f"correction_{index['correction']:05d}.npz")
+        rec = correction.corrected(rec)
+        tracks = {name: (ids, correction.corrected_tracks(found)) for name, (ids, found) in tracks.items()}
     return rec, tracks
 
 

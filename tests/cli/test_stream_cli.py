@@ -149,3 +149,39 @@ def test_stream_source_options_are_checked(tmp_path, args, match):
     run = _d4rt("stream", frames, "-o", tmp_path / "out", *args, *FAST)
     _, err = run.communicate(timeout=120)
     assert run.returncode == 1 and match in err
+
+
+def test_stream_with_loop_closure_spools_its_frames_and_removes_them_at_the_end(tmp_path):
+    frames = tmp_path / "frames"
+    _write_folder(frames, _frames(20))
+    out = tmp_path / "out"
+    run = _d4rt("stream", frames, "-o", out, "--chunk-length", "8", "--overlap", "2", "--loop-closure", *FAST)
+    _, err = run.communicate(timeout=300)
+    assert run.returncode == 0, err
+    index = read_index(out)
+    assert index["complete"] and index["chunks"] == 3 and index["frames"] == 20
+    assert (out / "frames").is_dir() and not list((out / "frames").iterdir())
+    rec, _ = read_stream(out)
+    assert len(rec.world_to_cam) == 20 and np.isfinite(rec.world_to_cam).all()
+
+
+@pytest.mark.parametrize("damage", ["truncated", "foreign"])
+def test_a_damaged_state_of_an_unfinished_stream_is_one_line(tmp_path, damage):
+    frames = tmp_path / "frames"
+    _write_folder(frames, _frames(20))
+    out, chunks = tmp_path / "out", ["--chunk-length", "8", "--overlap", "2"]
+    first = _d4rt("stream", frames, "-o", out, *chunks, *FAST)
+    assert first.wait(timeout=300) == 0, first.stderr.read()
+    index = read_index(out)
+    with recorded_in(out), atomic_path(out / INDEX) as tmp:  # as if killed before its end
+        tmp.write_text(json.dumps(index | {"complete": False}))
+    state = out / "state.npz"
+    if damage == "truncated":
+        state.write_bytes(state.read_bytes()[:100])
+    else:
+        np.savez(state, something=np.zeros(3))
+    run = _d4rt("stream", frames, "-o", out, *chunks, *FAST)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 1 and "state.npz" in err and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert ("cannot be read" if damage == "truncated" else "lacks chunks") in err

@@ -57,7 +57,8 @@ def test_a_trajectory_that_never_revisits_finds_no_loop():
     # Even forced on the least similar pair, the verification sees no shared place.
     last = len(scene.chunks) - 1
     candidate = (0, last, 0, clip.video.shape[0] - 1, 1.0)
-    assert loops.verify(scene, candidate, [scene.chunk(0), scene.chunk(last)], [None, None]) is None
+    assert loops.verify(model, scene.options, candidate, scene.chunks, clip.video.__getitem__, None,
+                        [scene.chunk(0), scene.chunk(last)], [None, None]) is None
 
 
 def test_candidates_are_the_most_similar_frames_of_chunks_apart():

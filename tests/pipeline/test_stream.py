@@ -101,8 +101,6 @@ def test_a_stream_of_one_clip_is_the_finished_clip(clip, frames, reference):
 
 def test_stream_refusals_name_the_argument(clip):
     model = OracleModel(clip, max_frames=8)
-    with pytest.raises(ValueError, match="loop_closure"):
-        stream(clip.video, model, loop_closure=True)
     with pytest.raises(ValueError, match="reference must be a frame of the stream's first chunk"):
         next(stream(clip.video, model, reference=9, progress=False))
     with pytest.raises(ValueError, match="points"):
@@ -116,6 +114,13 @@ def test_stream_refusals_name_the_argument(clip):
         stream(clip.video, model, follow=True)
 
 
+def test_steps_name_their_frames_numbers_in_the_source(clip):
+    steps = list(stream(clip.video, OracleModel(clip, max_frames=8), stride=2, **OPTIONS))
+    assert len(steps) > 1
+    for step in steps:
+        np.testing.assert_array_equal(step.source_frames, 2 * step.frames)
+
+
 def test_a_real_time_source_drops_the_oldest_waiting_frames_and_says_so():
     produced = []
 
@@ -127,7 +132,8 @@ def test_a_real_time_source_drops_the_oldest_waiting_frames_and_says_so():
 
     source = FrameSource(camera(), "camera", realtime=True, max_lag=3)
     got = []
-    for frame in source:
+    for number, frame in source.numbered():
+        assert number == frame[0, 0, 0]  # its number in the source, after the drops
         got.append(int(frame[0, 0, 0]))
         time.sleep(0.01)  # compute ten times slower than the source
     assert len(produced) == 40 and got[-1] == 39 and got == sorted(got)

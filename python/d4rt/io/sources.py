@@ -39,9 +39,9 @@ URL_SCHEMES = ("rtsp://", "rtsps://", "rtmp://", "http://", "https://", "udp://"
 
 
 class FrameSource:
-    """Frames of ``name`` one by one (``iter``), every ``stride``-th of them and at most
-    ``max_frames``; ``realtime``: read by a thread at the source's pace, the oldest waiting
-    frames past ``max_lag`` dropped (``dropped``)."""
+    """Frames of ``name`` one by one (``iter``; :meth:`numbered` with their numbers in the
+    source), every ``stride``-th of them and at most ``max_frames``; ``realtime``: read by a
+    thread at the source's pace, the oldest waiting frames past ``max_lag`` dropped (``dropped``)."""
 
     def __init__(self, frames: Iterator[np.ndarray], name: str, *, realtime: bool = False, max_lag: int | None = None,
                  stride: int = 1, max_frames: int | None = None):
@@ -54,19 +54,24 @@ class FrameSource:
         self._frames = frames
 
     def __iter__(self) -> Iterator[np.ndarray]:
+        return (frame for _, frame in self.numbered())
+
+    def numbered(self) -> Iterator[tuple[int, np.ndarray]]:
+        """(the frame's number in the source, from 0 as read — before ``stride`` and drops,
+        after an ffmpeg ``fps`` resampling —, the frame)."""
         frames = self._kept(self._frames)
         yield from (self._queued(frames) if self.realtime else frames)
 
-    def _kept(self, frames) -> Iterator[np.ndarray]:
+    def _kept(self, frames) -> Iterator[tuple[int, np.ndarray]]:
         kept = 0
         for index, frame in enumerate(frames):
             if self.max_frames is not None and kept >= self.max_frames:
                 return
             if index % self.stride == 0:
                 kept += 1
-                yield frame
+                yield index, frame
 
-    def _queued(self, frames) -> Iterator[np.ndarray]:
+    def _queued(self, frames) -> Iterator[tuple[int, np.ndarray]]:
         """``frames`` read by a thread into a queue of at most ``max_lag`` (oldest dropped)."""
         queue, ready, done, failure = deque(), threading.Condition(), [False], []
 

@@ -148,15 +148,19 @@ def align(scene) -> Alignment:
 def _close_loops(scene, chained, pairwise, descriptors, corrections, aligned: bool):
     """Chained chunk Sim(3)s after loop closure, and the report (``loops`` found, the
     candidates checked, the correction applied)."""
-    bridge = 2 * max(2, getattr(scene.model.config, "tubelet", (1,))[0])
-    if len(scene.chunks) < 3 or not aligned or bridge > scene.model.config.max_frames:
-        why = ("two chunks" if len(scene.chunks) < 3 else "a chunk could not be aligned" if not aligned
-               else f"the model's clip is shorter than a bridge of {bridge} frames")
+    why = loops.not_closable(scene.model, len(scene.chunks), aligned)
+    if why:
         return chained, {"loops": [], "candidates": 0, "skipped": why}
     found = loops.candidates(descriptors, scene.chunks)
-    verified = [loop for c in found
-                if (loop := loops.verify(scene, c, [scene.chunk(c[0]), scene.chunk(c[1])],
-                                         [corrections[c[0]], corrections[c[1]]])) is not None]
+    known = scene.given_intrinsics
+    verified = []
+    for c in found:
+        scene.encodes += 1  # the bridge
+        loop = loops.verify(scene.model, scene.options, c, scene.chunks, scene.frames.__getitem__,
+                            None if known is None else known.__getitem__, [scene.chunk(c[0]), scene.chunk(c[1])],
+                            [corrections[c[0]], corrections[c[1]]])
+        if loop is not None:
+            verified.append(loop)
     if not verified:
         return chained, {"loops": [], "candidates": len(found)}
     solved, report = loops.optimise(chained, pairwise, verified)

@@ -92,10 +92,11 @@ class Loop:
                 "overlap": round(self.overlap, 4), "rms": self.rms}
 
 
-def candidates(descriptors: list[np.ndarray], chunks: list[tuple[int, int]]) -> list[tuple[int, int, int, int, float]]:
+def candidates(descriptors: list[np.ndarray], chunks: list[tuple[int, int]],
+               newest: bool = False) -> list[tuple[int, int, int, int, float]]:
     """(i, j, f_i, f_j, similarity) of chunk pairs j ≥ i + 2 whose most similar frames, at
     least a chunk length apart, reach MIN_SIMILARITY; the MAX_CANDIDATES most similar.
-    ``descriptors[k]``: (frames of chunk k, D)."""
+    ``descriptors[k]``: (frames of chunk k, D); ``newest``: only the pairs of the last chunk."""
     rows = np.concatenate(descriptors).astype(np.float64)
     mean = rows.mean(0)
     unit = []
@@ -105,7 +106,7 @@ def candidates(descriptors: list[np.ndarray], chunks: list[tuple[int, int]]) -> 
     gap = max(b - a for a, b in chunks)
     found = []
     for i, (a_i, b_i) in enumerate(chunks):
-        for j in range(i + 2, len(chunks)):
+        for j in range(max(i + 2, len(chunks) - 1 if newest else 0), len(chunks)):
             a_j, b_j = chunks[j]
             sim = unit[i] @ unit[j].T
             apart = (np.arange(a_j, b_j)[None] - np.arange(a_i, b_i)[:, None]) >= gap
@@ -126,23 +127,38 @@ def _side(chunk: tuple[int, int], frame: int, n: int) -> range:
     return range(start, start + n)
 
 
-def verify(scene, candidate, encoded, corrections) -> Loop | None:
+def not_closable(model, num_chunks: int, aligned: bool) -> str | None:
+    """Why loops cannot be closed over ``num_chunks`` chunks (None: they can)."""
+    bridge = 2 * bridge_half(model)
+    if num_chunks < 3:
+        return "two chunks" if num_chunks == 2 else "one chunk"
+    if not aligned:
+        return "a chunk could not be aligned"
+    if bridge > model.config.max_frames:
+        return f"the model's clip is shorter than a bridge of {bridge} frames"
+    return None
+
+
+def bridge_half(model) -> int:
+    """Frames a bridge clip takes from each side of a loop: max(2, the tubelet length)."""
+    return max(2, getattr(model.config, "tubelet", (1,))[0])
+
+
+def verify(model, options, candidate, chunks, frames_at, intrinsics_at, encoded, corrections) -> Loop | None:
     """The candidate (i, j, f_i, f_j, similarity) checked through a bridge clip (module doc)
     with chunks i and j ``encoded`` and their ``corrections`` onto known intrinsics (None:
     estimated); the Loop, or None when the model does not see one place or a fit is not
-    confident. Known intrinsics move the bridge's points too, by its own correction. The
-    bridge's encoding counts in ``scene.encodes``."""
+    confident. ``chunks``: every chunk's [start, stop); ``frames_at(ids)`` the (n,H,W,3)
+    frames of global indices ``ids``, ``intrinsics_at(ids)`` their known (n,3,3) K (None:
+    estimated), which move the bridge's points too, by its own correction. The bridge is one
+    encoding more."""
     i, j, f_i, f_j, similarity = candidate
-    model, options = scene.model, scene.options
-    n = max(2, getattr(model.config, "tubelet", (1,))[0])
-    side_i, side_j = _side(scene.chunks[i], f_i, n), _side(scene.chunks[j], f_j, n)
-    a_i, a_j = scene.chunks[i][0], scene.chunks[j][0]
-    ids = np.concatenate([np.asarray(side_i) + a_i, np.asarray(side_j) + a_j])
-    bridge = encode_frames(model, scene.frames[ids], autocast=options.autocast)
-    scene.encodes += 1
-    known = scene.given_intrinsics
-    moved = None if known is None else estimate_cameras(model, bridge, intrinsics=known[ids], num_frames=2 * n,
-                                                        **options.camera_options).correction
+    n = bridge_half(model)
+    side_i, side_j = _side(chunks[i], f_i, n), _side(chunks[j], f_j, n)
+    ids = np.concatenate([np.asarray(side_i) + chunks[i][0], np.asarray(side_j) + chunks[j][0]])
+    bridge = encode_frames(model, frames_at(ids), autocast=options.autocast)
+    moved = None if intrinsics_at is None else estimate_cameras(
+        model, bridge, intrinsics=intrinsics_at(ids), num_frames=2 * n, **options.camera_options).correction
     fits, worst = [], 0.0
     for local, chunk, correction, frames in zip((range(n), range(n, 2 * n)), encoded, corrections, (side_i, side_j)):
         here, conf_here = grid_points(model, chunk, frames, options, correction)
@@ -171,10 +187,10 @@ def optimise(chained: list[Sim3], pairwise: list[tuple[Sim3, float]], loops: lis
     edges = [(k, k + 1) for k in range(len(pairwise))] + [loop.chunks for loop in loops]
     measured = [p for p, _ in pairwise] + [loop.sim3 for loop in loops]
     weights = [edge_weight(r) for _, r in pairwise] + [edge_weight(loop.rms) for loop in loops]
-    fit = geometry.optimise_pose_graph(_stack(chained), np.array(edges), _stack(measured), np.array(weights))
+    fit = geometry.optimise_pose_graph(stack(chained), np.array(edges), stack(measured), np.array(weights))
     solved = [(float(fit.scale[k]), fit.rotation[k], fit.translation[k]) for k in range(len(chained))]
-    before = geometry.sim3_to_matrix(*_stack(chained))
-    after = geometry.sim3_to_matrix(*_stack(solved))
+    before = geometry.sim3_to_matrix(*stack(chained))
+    after = geometry.sim3_to_matrix(*stack(solved))
     change = geometry.matrix_to_sim3(after @ np.linalg.inv(before))  # what it did to each chunk
     cos = (np.trace(change.rotation, axis1=1, axis2=2) - 1) / 2
     angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
@@ -190,5 +206,6 @@ def optimise(chained: list[Sim3], pairwise: list[tuple[Sim3, float]], loops: lis
     return solved, report
 
 
-def _stack(sims: list[Sim3]):
+def stack(sims: list[Sim3]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """K Sim(3)s as (scales (K,), rotations (K,3,3), translations (K,3))."""
     return (np.array([s for s, _, _ in sims]), np.stack([r for _, r, _ in sims]), np.stack([t for _, _, t in sims]))

@@ -11,8 +11,10 @@ its maps and tracks moved by the chained Sim(3) into the world of the reference 
 What is kept between chunks is bounded, however long the stream: the last L frames, the
 chunk before (encoded) and its Sim(3), the live tracks' seeds. Where a finished video needs
 its future, the stream says so: a shared lens (``camera_model`` with ``lens="shared"``) is
-fitted on the first chunk's frames and kept for the later ones; ``loop_closure`` is refused
-(its revisits are found among every chunk's frames, which a stream does not keep).
+fitted on the first chunk's frames and kept for the later ones; ``loop_closure`` finds a
+revisit when its second visit arrives, and corrects the past then: the step carries a
+:class:`~d4rt.pipeline.stream_loops.StreamCorrection` of every earlier frame
+(:mod:`d4rt.pipeline.stream_loops`; it keeps the frames on disk, a little per frame in memory).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from d4rt.pipeline.longvideo import ChunkChain
 from d4rt.pipeline.maps import FrameMaps, count_map_queries, decode_maps, map_grid, maps_bar, sample_colors
 from d4rt.pipeline.options import Options, make_options, takes_options
 from d4rt.pipeline.reconstruct import _chunking, encode, prepare_model
+from d4rt.pipeline.stream_loops import FrameSpool, StreamCorrection, StreamLoops
 from d4rt.pipeline.stream_tracks import ChunkView, DenseStreamTracks, PointTracks, TrackStep
 from d4rt.pipeline.tracking import check_size
 from d4rt.types import Reconstruction
@@ -50,15 +53,19 @@ class StreamStep:
     """The answers for the frames one chunk adds, in the world of the reference frame.
 
     frames (F,) the stream's frame indices answered (after ``stride``; consecutive, the
-    steps together cover every frame once); ``reconstruction`` their cameras and maps (a
+    steps together cover every frame once); ``source_frames`` (F,) their numbers in the
+    source (:meth:`d4rt.io.sources.FrameSource.numbered`: they skip the frames ``stride``
+    leaves out and those a real-time source dropped); ``reconstruction`` their cameras and maps (a
     :class:`~d4rt.types.Reconstruction` of F frames); ``tracks`` the given points' tracks
     alive on these frames and ``dense_tracks`` those of every pixel (:class:`TrackStep`, or
     None when not asked); ``chunk`` the chunk's index and ``chunk_frames`` its [start, stop);
     ``arrived`` (F,) when each frame arrived and ``done`` when the step was ready
-    (``time.monotonic`` seconds): a frame's latency is ``done − arrived``.
+    (``time.monotonic`` seconds): a frame's latency is ``done − arrived``; ``correction``
+    the loop closure this chunk found (``loop_closure``): the earlier frames corrected, or None.
     """
 
     frames: np.ndarray
+    source_frames: np.ndarray
     reconstruction: Reconstruction
     tracks: TrackStep | None
     dense_tracks: TrackStep | None
@@ -66,22 +73,25 @@ class StreamStep:
     chunk_frames: tuple[int, int]
     arrived: np.ndarray
     done: float
+    correction: StreamCorrection | None = None
 
 
 class _Chunker:
-    """Frames in, chunks out: the last L frames (with their arrival times) and where the
-    next regular chunk starts; ``push`` returns a chunk when the frames of one are in,
+    """Frames in, chunks out: the last L frames (with their arrival times and numbers in the
+    source) and where the next regular chunk starts; ``push`` returns a chunk when the frames of one are in,
     ``close`` the last chunk (or the one clip of a short stream)."""
 
     def __init__(self, length: int, overlap: int):
         self.length, self.step = length, length - overlap
         self.frames: deque = deque(maxlen=length)
         self.arrived: deque = deque(maxlen=length)
+        self.source: deque = deque(maxlen=length)
         self.count, self.next_start, self.emitted_stop = 0, 0, 0
 
-    def push(self, frame: np.ndarray, arrived: float):
+    def push(self, frame: np.ndarray, arrived: float, number: int):
         self.frames.append(frame)
         self.arrived.append(arrived)
+        self.source.append(number)
         self.count += 1
         if self.count == self.next_start + self.length:
             self.next_start += self.step
@@ -95,15 +105,16 @@ class _Chunker:
         return None
 
     def state(self) -> dict:
-        return {"window": np.stack(self.frames), "count": self.count, "next_start": self.next_start,
-                "emitted_stop": self.emitted_stop}
+        return {"window": np.stack(self.frames), "source": np.array(self.source), "count": self.count,
+                "next_start": self.next_start, "emitted_stop": self.emitted_stop}
 
     def restore(self, state: dict) -> None:
         """Continue after ``state`` (of :meth:`state`); the frames count as arriving now."""
         now = time.monotonic()
-        for frame in state["window"]:
+        for frame, number in zip(state["window"], state["source"]):
             self.frames.append(frame)
             self.arrived.append(now)
+            self.source.append(int(number))
         self.count, self.next_start = int(state["count"]), int(state["next_start"])
         self.emitted_stop = int(state["emitted_stop"])
 
@@ -111,16 +122,16 @@ class _Chunker:
         start = self.count - len(self.frames)
         first = self.emitted_stop
         self.emitted_stop = self.count
-        return start, first, np.stack(self.frames), np.array(self.arrived)
+        return start, first, np.stack(self.frames), np.array(self.arrived), np.array(self.source)
 
 
 class Streamer:
     """The state of a stream between chunks (see the module): ``step(start, first, frames)``
     answers a chunk of frames [start, start + len(frames)) whose new frames begin at
-    ``first``."""
+    ``first``; ``spool``: the folder of loop closure's frames (None: a temporary one)."""
 
     def __init__(self, model, options: Options, video_size: tuple[int, int], points=None, dense=None,
-                 tracks_per_batch: int = 2048):
+                 tracks_per_batch: int = 2048, spool=None):
         self.model, self.options, self.video_size = model, options, video_size
         self.chain = ChunkChain(model, options)
         self.grid = map_grid(video_size, options.resolution, getattr(model.config, "image_size", None))
@@ -130,14 +141,19 @@ class Streamer:
         self.lens: tuple | None = None  # the first chunk's (camera model, K, distortion, ok), kept if shared
         self.chunks = 0
         self._frames: np.ndarray | None = None  # the last chunk's frames
+        self.loops = None if not options.loop_closure else StreamLoops(
+            model, options, self.chain, None if options.intrinsics is None else self._given_at, FrameSpool(spool))
 
-    def step(self, start: int, first: int, frames: np.ndarray) -> tuple[Reconstruction, TrackStep | None,
-                                                                          TrackStep | None]:
+    def step(self, start: int, first: int, frames: np.ndarray):
+        """(the Reconstruction of the new frames, their TrackSteps of the given points and of
+        the dense grid (None when not asked), the StreamCorrection of a loop found or None)."""
         options, stop = self.options, start + len(frames)
         new = np.arange(first, stop)
         given = self._given(start, stop)
         encoded = encode_frames(self.model, frames, autocast=options.autocast, patches=options.patches)
         cams, samples = self.chain.add(encoded, start, stop, given)
+        correction = None if self.loops is None else self.loops.close(encoded, start, first, frames, cams.correction,
+                                                                      self.to_reference)
         cam_to_world = geometry.apply_sim3_to_poses(*self.chain.chained, cams.cam_to_world[new - start])
         if self.to_reference is None:
             self.to_reference = invert_rigid(cam_to_world[options.reference])
@@ -151,8 +167,10 @@ class Streamer:
                          decode_options | {"progress": False}, cameras, self.video_size)
         tracks = None if self.points is None else self.points.step(view)
         dense = None if self.dense is None else self.dense.step(view)
+        if self.loops is not None:
+            self.loops.record(cam_to_world)
         self.chunks, self._frames = self.chunks + 1, frames
-        return self._record(maps, cameras, frames[new - start], given is not None), tracks, dense
+        return self._record(maps, cameras, frames[new - start], given is not None), tracks, dense, correction
 
     def state(self) -> dict:
         """What continues the stream after the last chunk: flat arrays (:meth:`restore`)."""
@@ -165,9 +183,9 @@ class Streamer:
                  "lens_k": k, "lens_ok": ok}
         state |= {} if distortion is None else {"lens_distortion": distortion}
         state |= {} if correction is None else {"previous_correction": correction}
-        for name, tracks in (("points", self.points), ("dense", self.dense)):
-            if tracks is not None:
-                state |= {f"{name}.{key}": value for key, value in tracks.state().items()}
+        for name, part in (("points", self.points), ("dense", self.dense), ("loops", self.loops)):
+            if part is not None:
+                state |= {f"{name}.{key}": value for key, value in part.state().items()}
         return state
 
     def restore(self, state: dict) -> None:
@@ -183,10 +201,10 @@ class Streamer:
         self.chunks, self._frames, self.to_reference = int(state["chunks"]), frames, np.asarray(state["to_reference"])
         self.lens = (str(state["lens_model"]), np.asarray(state["lens_k"]), state.get("lens_distortion"),
                      bool(state["lens_ok"]))
-        for name, tracks in (("points", self.points), ("dense", self.dense)):
-            if tracks is not None:
-                tracks.restore({key.partition(".")[2]: value for key, value in state.items()
-                                if key.startswith(f"{name}.")})
+        for name, part in (("points", self.points), ("dense", self.dense), ("loops", self.loops)):
+            if part is not None:
+                part.restore({key.partition(".")[2]: value for key, value in state.items()
+                              if key.startswith(f"{name}.")})
 
     def _given(self, start: int, stop: int) -> np.ndarray | None:
         """Known intrinsics (stop−start,3,3) of frames [start, stop), or None."""
@@ -197,6 +215,11 @@ class Streamer:
             raise ValueError(f"intrinsics gives one K per frame for {len(rows)} frames; the stream reached frame "
                              f"{stop - 1}: give one K for every frame")
         return given_matrices(rows if len(rows) == 1 else rows[start:stop], stop - start, *self.video_size)
+
+    def _given_at(self, ids: np.ndarray) -> np.ndarray:
+        """Known intrinsics (n,3,3) of the frames ``ids`` (they have arrived)."""
+        rows = self.options.intrinsics
+        return given_matrices(rows if len(rows) == 1 else np.asarray(rows)[ids], len(ids), *self.video_size)
 
     def _lens(self, cameras: Cameras, samples) -> Cameras:
         """The new frames' intrinsics of the options' camera model: a pinhole's or a lens per
@@ -255,7 +278,7 @@ class Streamer:
 @takes_options()
 def stream(source, model=None, *, points=None, dense: tuple[int, int] | None = None, tracks_per_batch: int = 2048,
            follow: bool = False, timeout: float = 10.0, realtime: bool | None = None, fps: float | None = None,
-           max_lag: int | None = None, resume: dict | None = None, options: Options | None = None,
+           max_lag: int | None = None, resume: dict | None = None, spool=None, options: Options | None = None,
            **changes) -> Stream:
     """Reconstruct a video while it arrives: an iterator of :class:`StreamStep`, one per
     chunk, each given as soon as the chunk's frames are in (see :mod:`d4rt.pipeline.stream`).
@@ -273,27 +296,29 @@ def stream(source, model=None, *, points=None, dense: tuple[int, int] | None = N
     resume: the :meth:`Stream.state` of an earlier stream of the same source, model and
     options after one of its steps: this one reads the source from its start, skips the
     frames that stream had read and goes on from that step (its later steps are the same).
+    spool: with ``loop_closure``, the folder its frames are kept in (None: a temporary one,
+    removed with the stream); a resumed stream with loop closure needs its stream's spool.
     """
     from d4rt.io.sources import open_source
 
     options = make_options(stream, options, changes)
-    if options.loop_closure:
-        raise ValueError("loop_closure needs every chunk's frames (revisits are found among them), which a stream "
-                         "does not keep: reconstruct the recorded video with d4rt.reconstruct(..., loop_closure=True)")
+    if options.loop_closure and resume is not None and spool is None:
+        raise ValueError("resume with loop_closure needs spool=, the folder the resumed stream kept its frames in")
     if points is not None:
         points = _check_points(points)
     frames = open_source(source, follow=follow, timeout=timeout, realtime=realtime, fps=fps, max_lag=max_lag,
                          stride=options.stride, max_frames=options.max_frames)
-    return Stream(frames, model, options, points, dense, tracks_per_batch, resume)
+    return Stream(frames, model, options, points, dense, tracks_per_batch, resume, spool)
 
 
 class Stream:
     """The iterator of :func:`stream`'s steps; :meth:`state` after a step is what a later
     stream of the same source and options needs to continue from there (``resume=``)."""
 
-    def __init__(self, frames, model, options: Options, points, dense, tracks_per_batch, resume=None):
+    def __init__(self, frames, model, options: Options, points, dense, tracks_per_batch, resume=None, spool=None):
         self.frames, self.model, self.options = frames, model, options
         self.points, self.dense, self.tracks_per_batch, self.resume = points, dense, tracks_per_batch, resume
+        self.spool = spool
         self._chunker = self._streamer = None
         self.precision = None  # the precision's Choice, from the first frame on
         self._steps = self._run()
@@ -321,7 +346,7 @@ class Stream:
             self.frames.max_lag = self.options.chunk_length  # frames waiting past one chunk are dropped
         self._chunker = _Chunker(self.options.chunk_length, self.options.overlap)
         self._streamer = Streamer(self.model, self.options, video_size, self.points, self.dense,
-                                  self.tracks_per_batch)
+                                  self.tracks_per_batch, self.spool)
         if self.resume is not None:
             self._chunker.restore({k.partition(".")[2]: v for k, v in self.resume.items()
                                    if k.startswith("chunker.")})
@@ -331,7 +356,7 @@ class Stream:
     def _run(self) -> Iterator[StreamStep]:
         frames, first_chunk, video_size = self.frames, None, None
         skip = 0 if self.resume is None else int(self.resume["chunker.count"])
-        for index, frame in enumerate(frames):
+        for index, (number, frame) in enumerate(frames.numbered()):
             arrived = time.monotonic()
             if video_size is None:
                 video_size = self._start(frame)
@@ -341,7 +366,7 @@ class Stream:
             if first_chunk is not None:  # a frame after the first chunk: the stream is longer than one clip
                 yield _answer(streamer, first_chunk, frames)  # (before the frame is taken: its state has not)
                 first_chunk = None
-            ready = chunker.push(_frame(frame, video_size, index), arrived)
+            ready = chunker.push(_frame(frame, video_size, index), arrived, number)
             if ready is not None and streamer.chunks == 0 and ready[0] == 0:
                 first_chunk = ready  # waits for one more frame: a stream of one chunk is one clip
             elif ready is not None:
@@ -378,13 +403,13 @@ def _answer(streamer: Streamer, chunk, source) -> StreamStep:
     lag = source.lag_report()
     if lag:
         warnings.warn(lag, StreamLagWarning, stacklevel=3)
-    start, first, frames, arrived = chunk
+    start, first, frames, arrived, numbers = chunk
     k = streamer.chunks
-    rec, tracks, dense = streamer.step(start, first, frames)
+    rec, tracks, dense, correction = streamer.step(start, first, frames)
     _return_freed_memory()
     stop = start + len(frames)
-    return StreamStep(np.arange(first, stop), rec, tracks, dense, k, (start, stop), arrived[first - start:],
-                      time.monotonic())
+    return StreamStep(np.arange(first, stop), numbers[first - start:], rec, tracks, dense, k, (start, stop),
+                      arrived[first - start:], time.monotonic(), correction)
 
 
 def _return_freed_memory() -> None:
@@ -408,7 +433,7 @@ _LIBC = _glibc()
 
 def _one_clip(chunk, model, options, points, dense, tracks_per_batch) -> StreamStep:
     """The one step of a stream no longer than a chunk: the finished clip's answers."""
-    start, _, frames, arrived = chunk
+    start, _, frames, arrived, numbers = chunk
     if len(frames) < 2:
         raise ValueError(f"a stream must have at least 2 frames, got {len(frames)}")
     scene = encode(frames, model, options=replace(options, stride=1, max_frames=None))
@@ -421,7 +446,7 @@ def _one_clip(chunk, model, options, points, dense, tracks_per_batch) -> StreamS
         found = scene.tracker().track_all(check_size(dense, "dense"), tracks_per_batch=tracks_per_batch,
                                           world=True, progress=False)
         dense_tracks = TrackStep(np.arange(len(found.tracks.queries)), found.tracks)
-    return StreamStep(np.arange(len(frames)), rec, tracks, dense_tracks, 0, (0, len(frames)), arrived,
+    return StreamStep(np.arange(len(frames)), numbers, rec, tracks, dense_tracks, 0, (0, len(frames)), arrived,
                       time.monotonic())
 
 
