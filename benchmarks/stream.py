@@ -1,8 +1,11 @@
 """Live video (``d4rt.stream``) on this machine: per-frame latency and sustained frames/s of
 the embedded model at its default grid and at 72x128 on a real video, and the memory curve
-over a long synthetic stream (peak RSS after 100 frames vs after all of them).
+over a long synthetic stream (peak RSS after 100 frames vs after all of them); with
+``--loop-closure N``, the cost of loop closure on N frames of the video (the same stream with
+and without it, in the same run).
 
     PYTHONPATH=python python benchmarks/stream.py [--video V] [--frames 40] [--long 1000]
+        [--loop-closure 60 --loop-resolution 36x64]
 
 A frame's latency is the time from its arrival to its step's answers (the source is read
 as fast as compute takes it, so this is one chunk of waiting plus the chunk's compute when
@@ -49,6 +52,23 @@ def latency(model, video: Path, frames: int, resolution) -> None:
           f"latency median {np.median(lat):.1f} s, max {np.max(lat):.1f} s; peak RSS {peak_mb():.0f} MB")
 
 
+def loop_closure_cost(model, video: Path, frames: int, resolution) -> None:
+    """The stream of ``frames`` frames of ``video`` without and with loop closure."""
+    import tempfile
+
+    for closing in (False, True):
+        with tempfile.TemporaryDirectory() as spool:
+            start, found, before = time.monotonic(), [], peak_mb()
+            steps = list(d4rt.stream(video, model, resolution=resolution, max_frames=frames, loop_closure=closing,
+                                     spool=spool if closing else None, progress=False))
+            total = time.monotonic() - start
+            spooled = sum(f.stat().st_size for f in Path(spool).glob("*.npy")) / 1e6
+        found = [s for s in steps if s.correction is not None]
+        print(f"{video.name} {frames} frames, {len(steps)} chunks, grid {resolution}, loop_closure={closing}: "
+              f"{total:.1f} s, peak RSS {max(before, peak_mb()):.0f} MB, spool {spooled:.0f} MB, "
+              f"corrections {[(s.chunk, [lp['chunks'] for lp in s.correction.report['loops']]) for s in found]}")
+
+
 def moving_frames(n: int, size=(96, 160), seed: int = 0):
     """``n`` frames of a texture panning by 1 px a frame, made one at a time (nothing kept)."""
     rng = np.random.default_rng(seed)
@@ -82,13 +102,20 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=40, help="frames of the video streamed per grid")
     p.add_argument("--long", type=int, default=1000, help="frames of the synthetic stream for the memory curve")
     p.add_argument("--skip-latency", action="store_true")
+    p.add_argument("--skip-memory", action="store_true")
+    p.add_argument("--loop-closure", type=int, default=0, help="frames of the video streamed with/without loops")
+    p.add_argument("--loop-resolution", default="36x64")
     args = p.parse_args()
     warnings.simplefilter("ignore", EmbeddedModelWarning)
     model = d4rt.load_model(None, device="cpu")
     if not args.skip_latency:
         for resolution in (None, (72, 128)):
             latency(model, args.video, args.frames, resolution)
-    memory_curve(model, args.long)
+    if args.loop_closure:
+        h, w = (int(v) for v in args.loop_resolution.split("x"))
+        loop_closure_cost(model, args.video, args.loop_closure, (h, w))
+    if not args.skip_memory:
+        memory_curve(model, args.long)
 
 
 if __name__ == "__main__":
