@@ -131,14 +131,21 @@ def _depth(t: int, h: int, w: int, seed: int, scale: float | None = None) -> np.
 
 def write_sintel(root: Path, seq: str = "alley_2", t: int = 4, seed: int = 1) -> None:
     h, w = SUITE_SIZE
-    video, depth, w2c = _video(t, h, w, seed), _depth(t, h, w, seed), np.linalg.inv(trajectory(t, seed))
-    for i in range(t):
+    write_sintel_frames(root, seq, _video(t, h, w, seed), _depth(t, h, w, seed), np.tile(intrinsics(h, w), (t, 1, 1)),
+                        np.linalg.inv(trajectory(t, seed)))
+
+
+def write_sintel_frames(root: Path, seq: str, video: np.ndarray, depth: np.ndarray, k: np.ndarray,
+                        world_to_cam: np.ndarray) -> None:
+    """Sequence ``seq`` of frames (T,H,W,3) uint8, depth (T,H,W) m, K (T,3,3) px and
+    world_to_cam (T,4,4) in Sintel's layout under ``root``."""
+    for i in range(len(video)):
         name = f"frame_{i + 1:04d}"
         save_image(root / "training" / "final" / seq / f"{name}.png", video[i])
         (root / "training" / "depth" / seq).mkdir(parents=True, exist_ok=True)
         (root / "training" / "camdata_left" / seq).mkdir(parents=True, exist_ok=True)
         write_dpt(root / "training" / "depth" / seq / f"{name}.dpt", depth[i])
-        write_cam(root / "training" / "camdata_left" / seq / f"{name}.cam", intrinsics(h, w), w2c[i])
+        write_cam(root / "training" / "camdata_left" / seq / f"{name}.cam", k[i], world_to_cam[i])
 
 
 def write_scannet(root: Path, scene: str = "scene0707_00", t: int = 4, seed: int = 2) -> None:

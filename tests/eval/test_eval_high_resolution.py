@@ -50,7 +50,7 @@ def test_each_configuration_decodes_its_grid_and_patches(clip, checkpoint):
         answers = method_for(spec)(clip)
         depth[spec.name] = answers.depth
         scores = evaluate_clip(clip, answers, spec)
-        assert set(scores) == {"name", "source", "num_frames", "depth", "depth_boundaries"}
+        assert set(scores) == {"name", "source", "num_frames", "maps", "depth", "depth_boundaries"}
         for alignment in ("scale", "scale&shift"):
             assert np.isfinite(scores["depth"][alignment]["abs_rel"])
             assert scores["depth_boundaries"][alignment]["frames"] >= 1

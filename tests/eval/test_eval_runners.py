@@ -297,7 +297,8 @@ def test_model_runs_decode_only_the_maps_a_benchmark_scores(monkeypatch):
     assert eval_cli.maps_for(BENCHMARKS["tapvid3d"]) == ()
     seen = []
     record = SimpleNamespace(cam_to_world=np.eye(4)[None], intrinsics=None, depth=None, points=None)
-    scene = SimpleNamespace(reconstruct=lambda: record, track=lambda points: "tracks")
+    scene = SimpleNamespace(reconstruct=lambda: record, track=lambda points: "tracks",
+                            options=SimpleNamespace(map_sampling="dense"), map_queries=7)
 
     def encode(video, model, **kw):
         seen.append(kw)
@@ -307,7 +308,8 @@ def test_model_runs_decode_only_the_maps_a_benchmark_scores(monkeypatch):
     monkeypatch.setattr(d4rt.model, "load_model", lambda path, device: None)
     clip = SimpleNamespace(video=np.zeros((2, 16, 16, 3), np.uint8))
     answers = eval_cli._model_clip_fn(None, outputs=())(clip)
-    eval_cli._model_clip_fn(None, outputs=("depth",))(clip)
+    with_maps = eval_cli._model_clip_fn(None, outputs=("depth",))(clip)
     assert seen[0]["maps"] is False and "outputs" not in seen[0]
     assert seen[1]["outputs"] == ("depth",) and seen[1]["resolution"] == "original"
     assert answers.cam_to_world is record.cam_to_world and answers.track(None) == "tracks"  # the scene's
+    assert answers.maps is None and with_maps.maps == {"sampling": "dense", "queries": 7}

@@ -29,6 +29,9 @@ def aggregate(per_sequence: Sequence[dict[str, Any]], spec: BenchmarkSpec) -> di
     sources (TAPVid-3D; St4RTrack reports each source); point clouds plain mean; PDBE (per
     alignment) the mean over every scored frame."""
     summary: dict[str, Any] = {"num_sequences": len(per_sequence)}
+    maps = [s["maps"] for s in per_sequence if "maps" in s]
+    if maps:
+        summary["maps"] = {**maps[0], "queries": sum(m["queries"] for m in maps)}
     with_depth = [s for s in per_sequence if "depth" in s]
     if with_depth:
         summary["depth"] = {a: depth_metrics.weighted_average(s["depth"][a] for s in with_depth)

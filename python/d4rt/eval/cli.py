@@ -1,8 +1,9 @@
 """``d4rt eval``: run one benchmark (``--benchmark``) and write ``<out>/<benchmark>.json``
 and ``.md``, measure throughput (``--benchmark throughput``), or run the paper's suite
 (``--suite paper``) and write ``paper_tables.md`` / ``.json``. Finished sequences' scores are
-kept under ``<out>/cache/<benchmark>/<key>/``, one folder per model identity and options: a
-rerun resumes. ``<out>`` is claimed first (``d4rt.io.folders.claim``): one run at a time.
+kept under ``<out>/cache/<benchmark>/<key>/``, one folder per model identity and options (the
+maps' sampling included): a rerun resumes. ``<out>`` is claimed first
+(``d4rt.io.folders.claim``): one run at a time.
 
 Wire-up (the ``d4rt`` command)::
 
@@ -30,6 +31,7 @@ from d4rt.eval.runners import run_benchmark
 from d4rt.eval.suite import SUITES, run_suite
 from d4rt.eval.tables import markdown_report, write_results
 from d4rt.io import folders
+from d4rt.pipeline.adaptive import DEFAULT_TOLERANCE, check_tolerance
 
 STAND_INS = {"oracle": oracle_reconstruction, "baseline": static_baseline_reconstruction}
 """``--model`` names that are not models: answers made from the ground truth (a folder of
@@ -82,9 +84,33 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--separate-focals", action="store_true",
                         help="estimate fx and fy separately (d4rt.reconstruct(square_pixels=False))")
+    parser.add_argument("--map-sampling", choices=("dense", "adaptive"), default="dense",
+                        help="every map the run decodes (depth, points; the high-resolution configurations "
+                             "too): dense decodes every pixel (default, the paper's protocol); adaptive a "
+                             "coarse lattice refined where interpolating it would miss (d4rt.Options.map_sampling)")
+    parser.add_argument("--map-tolerance", type=_tolerance, default=None,
+                        help=f"adaptive maps: relative depth error allowed where interpolated, in (0, 1) "
+                             f"(default {DEFAULT_TOLERANCE})")
     parser.add_argument("--device", default="auto",
                         help="auto (CUDA when available, else CPU), cpu, cuda or cuda:N")
     return parser
+
+
+def _tolerance(text: str) -> float:
+    """``--map-tolerance`` as Options validates it (argparse names the argument)."""
+    try:
+        return check_tolerance(float(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def map_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The :class:`d4rt.Options` keywords of every map decode of the run ``args`` asks
+    for: ``map_sampling``, and ``map_tolerance`` when adaptive (the default where not given)."""
+    if args.map_sampling == "dense":
+        return {"map_sampling": "dense"}
+    return {"map_sampling": "adaptive",
+            "map_tolerance": DEFAULT_TOLERANCE if args.map_tolerance is None else args.map_tolerance}
 
 
 def maps_for(spec: BenchmarkSpec) -> tuple[str, ...]:
@@ -107,9 +133,10 @@ def _model_clip_fn(model, device: str = "auto", square_pixels: bool = True,
                    decoding: Mapping[str, Any] | None = None) -> Callable[..., Any]:
     """``(clip, intrinsics=None) -> Answers`` of its video through the public API (imported
     on use): the reconstruction of its Scene, decoding only ``outputs`` (none: cameras
-    only), and the Scene's tracks. Maps are decoded at the video's own resolution, where
-    the benchmarks' ground truth is, unless ``decoding`` (a spec's ``patches`` /
-    ``resolution`` options; resolution :data:`~d4rt.eval.benchmarks.ENCODER_GRID`: the
+    only), how its maps were decoded (``Answers.maps``), and the Scene's tracks. Maps are
+    decoded densely at the video's own resolution, where the benchmarks' ground truth is,
+    unless ``decoding`` (Options keywords: a spec's ``patches`` / ``resolution``, the run's
+    :func:`map_options`; resolution :data:`~d4rt.eval.benchmarks.ENCODER_GRID`: the
     model's :func:`encoder_grid`) says otherwise. ``model``: a loaded model, or what
     ``load_model`` takes; ``intrinsics`` (T,3,3) px per frame are given to the model when
     not None."""
@@ -127,9 +154,18 @@ def _model_clip_fn(model, device: str = "auto", square_pixels: bool = True,
         if options["resolution"] == ENCODER_GRID:
             given["resolution"] = encoder_grid(getattr(model.config, "image_size", None), *video.shape[1:3])
         scene = encode(video, model, square_pixels=square_pixels, progress=False, **{**options, **given})
-        return Answers.of(scene.reconstruct(), scene.track)
+        rec = scene.reconstruct()
+        return Answers.of(rec, scene.track, maps=_decoded_maps(scene) if outputs else None)
 
     return reconstruct
+
+
+def _decoded_maps(scene) -> dict[str, Any]:
+    """How a Scene's last maps were decoded: ``sampling``, ``tolerance`` (adaptive only) and
+    the ``queries`` decoded."""
+    adaptive = scene.options.map_sampling == "adaptive"
+    return {"sampling": scene.options.map_sampling,
+            **({"tolerance": scene.options.map_tolerance} if adaptive else {}), "queries": scene.map_queries}
 
 
 def _load_method(name: str | None, device: str, no_patch: bool = False):
@@ -161,7 +197,8 @@ def _method_fns(args: argparse.Namespace) -> Callable[[BenchmarkSpec], Callable[
                                      "D4RTConfig(local_patch=False))")
         if method in STAND_INS.values():
             return method
-        return _model_clip_fn(method, args.device, not args.separate_focals, maps_for(spec), spec.decoding)
+        return _model_clip_fn(method, args.device, not args.separate_focals, maps_for(spec),
+                              {**spec.decoding, **map_options(args)})
 
     def held_still(spec: BenchmarkSpec) -> Callable[..., Any]:
         method = for_spec(spec)
@@ -179,7 +216,7 @@ def _provenance(args: argparse.Namespace, spec: BenchmarkSpec) -> dict[str, Any]
     name = args.no_patch_model if spec.no_patch else args.model
     model = name if name in STAND_INS else model_identity(name)
     return {"model": model, "static_tracks": args.static_tracks, "separate_focals": args.separate_focals,
-            "all_sequences": args.all_sequences}
+            "all_sequences": args.all_sequences, **(map_options(args) if maps_for(spec) else {})}
 
 
 def _method_name(args: argparse.Namespace) -> str:

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from d4rt.eval.tables import describe_maps
+
 PAPER_REFERENCE = Path(__file__).with_name("paper_reference.json")
 """Every row the paper prints in the tables the suite produces and in its ablations, with the
 table each comes from, in the schema of :func:`read_reference` (checked against the paper's
@@ -279,7 +281,8 @@ def paper_tables(runs: Mapping[str, Mapping[str, Any]], method: str,
     ``{table id: {"title", "columns": [{id, label, benchmark, percent, decimals, paper,
     higher_is_better}], "rows": {row: {column: value | None}}, "best_held_by": {column:
     [reference rows]}, "sources": {reference row: source}, "missing_benchmarks": [...],
-    "data_notes": {benchmark: [how its data differs from the protocol's]}}}``. The rows: the
+    "data_notes": {benchmark: [how its data differs from the protocol's]}, "maps": {benchmark:
+    how its maps were decoded (a summary's ``maps``)}}}``. The rows: the
     method's, the reference's :data:`PAPER_ROW` (when it has one), :data:`BEST` (each
     column's best over the reference rows but :data:`PAPER_ROW`, :func:`best_values`; when
     there are such rows), each
@@ -314,6 +317,8 @@ def paper_tables(runs: Mapping[str, Mapping[str, Any]], method: str,
             "data_notes": {b: views[b]["summary"]["data_notes"]
                            for b in sorted({c.benchmark for c in table.columns} & set(views))
                            if views[b]["summary"].get("data_notes")},
+            "maps": {b: views[b]["summary"]["maps"] for b in sorted({c.benchmark for c in table.columns} & set(views))
+                     if views[b]["summary"].get("maps")},
         }
     return out
 
@@ -333,7 +338,8 @@ OWN = "‡"
 def tables_markdown(tables: Mapping[str, Any], method: str) -> str:
     """``paper_tables.md``: each table with the method's row, the reference's D4RT row, the
     best baseline value of each column and the rows holding it, and the differences; notes
-    say where each reference row comes from and which benchmarks were absent."""
+    say where each reference row comes from, which benchmarks were absent and how the
+    method's maps were decoded (dense or adaptive: ``d4rt eval --map-sampling``)."""
     parts = [f"# Paper tables: {method}\n",
              "n/a: not measured in this run (its benchmark's data was absent, or the metric is undefined); "
              "—: the reference row has no value there (rows: `--reference`, see docs/eval.md). "
@@ -366,5 +372,7 @@ def tables_markdown(tables: Mapping[str, Any], method: str) -> str:
                          + "; ".join(f"{b}: {', '.join(n)}" for b, n in differs.items()))
         if table["missing_benchmarks"]:
             notes.append("not run (see below): " + ", ".join(table["missing_benchmarks"]))
+        if table.get("maps"):
+            notes.append("maps " + "; ".join(f"{b}: {describe_maps(m)}" for b, m in table["maps"].items()))
         parts.append("\n".join(lines) + "\n\n" + "; ".join(notes) + "\n")
     return "\n".join(parts)

@@ -126,11 +126,13 @@ def boundary_errors(pred: np.ndarray, gt: np.ndarray, fits: dict[str, dict[str, 
 
 def evaluate_clip(clip, rec: Answers, spec: BenchmarkSpec) -> dict[str, Any]:
     """All metrics of one clip whose ground truth is present, from a method's answers
-    ``rec``. Returns a JSON-ready dict."""
+    ``rec``, and ``maps``: how they were decoded (``rec.maps``, where given). Returns a
+    JSON-ready dict."""
     video = np.asarray(clip.video)
     t, h, w = video.shape[:3]
     out: dict[str, Any] = {"name": getattr(clip, "name", ""),
-                           "source": getattr(clip, "source", "") or spec.name, "num_frames": t}
+                           "source": getattr(clip, "source", "") or spec.name, "num_frames": t,
+                           **({} if rec.maps is None else {"maps": dict(rec.maps)})}
     # clips without real extrinsics (TAPVid-3D) mark meta["world"] == "camera"
     has_world = has_truth(clip, "world_to_cam") and (
         (getattr(clip, "meta", None) or {}).get("world") != "camera")

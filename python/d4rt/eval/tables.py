@@ -8,7 +8,8 @@
 * Depth boundaries: PDBE ε_acc (px) under S and SS alignment.
 * Intrinsics: median relative fx and fy errors (×100) and the fx/fy ratio.
 
-A table is omitted when the run has none of its metrics. "—" marks a missing value.
+A table is omitted when the run has none of its metrics. "—" marks a missing value. A line
+under the tables says how each method's maps were decoded (:func:`maps_line`).
 """
 
 from __future__ import annotations
@@ -132,10 +133,23 @@ def markdown_report(runs: Sequence[Mapping[str, Any]]) -> str:
                 scalings.append(s)
     tables = [tracking_table(runs, s) for s in scalings]
     tables += [world_tracking_table(runs), depth_pose_table(runs), boundary_table(runs), intrinsics_table(runs)]
-    tables += [data_section(r) for r in runs]
+    tables += [maps_line(r) for r in runs] + [data_section(r) for r in runs]
     body = "\n\n".join(t for t in tables if t)
     skipped = len(runs[0]["summary"].get("skipped", ()))
     return f"## Benchmark `{bench}` ({n} sequences{f' scored, {skipped} skipped' if skipped else ''})\n\n{body}\n"
+
+
+def describe_maps(maps: Mapping[str, Any]) -> str:
+    """A summary's ``maps`` in words: "adaptive, tolerance 0.002, 1,234,567 queries"."""
+    tolerance = f", tolerance {maps['tolerance']:g}" if "tolerance" in maps else ""
+    return f"{maps['sampling']}{tolerance}, {maps['queries']:,} queries"
+
+
+def maps_line(run: Mapping[str, Any]) -> str | None:
+    """"<method>: maps dense, 5,603,328 queries" from ``summary["maps"]``; None for a run whose
+    answers were not decoded (a ground-truth stand-in) or that decoded no map."""
+    maps = run["summary"].get("maps")
+    return f"{run['method']}: maps {describe_maps(maps)}" if maps else None
 
 
 def data_section(run: Mapping[str, Any]) -> str | None:
