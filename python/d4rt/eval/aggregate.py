@@ -27,7 +27,8 @@ def aggregate(per_sequence: Sequence[dict[str, Any]], spec: BenchmarkSpec) -> di
     ``auc_{τ}_mapanything`` under MapAnything's; focal errors a plain mean of the
     per-sequence medians; camera- and world-frame tracks mean per source then over
     sources (TAPVid-3D; St4RTrack reports each source); point clouds plain mean; PDBE (per
-    alignment) the mean over every scored frame."""
+    alignment) the mean over every scored frame; ``maps`` (how the maps were decoded, where
+    the answers say) the first sequence's sampling — a run has one — and every one's queries summed."""
     summary: dict[str, Any] = {"num_sequences": len(per_sequence)}
     maps = [s["maps"] for s in per_sequence if "maps" in s]
     if maps:
