@@ -12,7 +12,6 @@ import numpy as np
 
 from d4rt.confidence import QUANTILE, filter_record
 from d4rt.extras import install_hint
-from d4rt.geometry import invert_rigid
 from d4rt.model.loading import load_model, model_identity
 
 
@@ -317,15 +316,11 @@ def cmd_stream(args) -> int:
 
 def _show_step(step, args, recording, path: list) -> None:
     """One step of ``d4rt stream``: logged to the live viewer (the camera path so far in
-    ``path``, corrected by a loop closure), said on stderr."""
-    if step.correction is not None:
-        path[:] = list(invert_rigid(step.correction.world_to_cam)[:, :3, 3])
+    ``path``), said on stderr."""
     if recording is not None:
-        from d4rt.viewer import log_reconstruction
+        from d4rt.viewer import log_stream_step
 
-        path.extend(step.reconstruction.cam_to_world[:, :3, 3])
-        log_reconstruction(step.reconstruction, None if step.tracks is None else step.tracks.tracks,
-                           recording=recording, first_frame=int(step.frames[0]), camera_path=np.array(path))
+        log_stream_step(step, recording, path)
     if args.quiet:
         return
     latency = step.done - step.arrived

@@ -29,6 +29,7 @@ import numpy as np
 from d4rt.atomic import atomic_path
 from d4rt.confidence import QUANTILE, confidence_threshold
 from d4rt.extras import require
+from d4rt.geometry import invert_rigid
 from d4rt.io.video import as_video
 from d4rt.outputs import read_outputs
 from d4rt.pixels import to_uint8
@@ -200,6 +201,18 @@ def save_rrd(source, path: str | Path, *, tracks=None, video=None, **options) ->
         stream.flush()
         stream.disconnect()
     return path
+
+
+def log_stream_step(step, recording, camera_path: list) -> None:
+    """Log one :class:`~d4rt.pipeline.stream.StreamStep` to ``recording``: its frames at their
+    stream frame numbers, its given points' tracks, and the camera path so far
+    (``camera_path``: the centres of the steps before, extended here; a loop closure's
+    correction replaces the earlier ones by the corrected centres)."""
+    if step.correction is not None:
+        camera_path[:] = list(invert_rigid(step.correction.world_to_cam)[:, :3, 3])
+    camera_path.extend(step.reconstruction.cam_to_world[:, :3, 3])
+    log_reconstruction(step.reconstruction, None if step.tracks is None else step.tracks.tracks,
+                       recording=recording, first_frame=int(step.frames[0]), camera_path=np.array(camera_path))
 
 
 def open_recording(web: bool = False, web_port: int = 9090, grpc_port: int = 9876):

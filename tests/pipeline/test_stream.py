@@ -141,6 +141,37 @@ def test_a_real_time_source_drops_the_oldest_waiting_frames_and_says_so():
     assert "dropped" in source.lag_report() and source.lag_report() is None  # said once
 
 
+def test_a_url_is_read_through_ffmpeg_in_real_time_as_the_file_is(tmp_path):
+    import functools
+    import http.server
+
+    import imageio_ffmpeg
+
+    from d4rt.io.sources import is_live
+
+    video = tmp_path / "clip.mp4"
+    writer = imageio_ffmpeg.write_frames(str(video), (48, 32), fps=10, macro_block_size=1)
+    writer.send(None)
+    for t in range(6):
+        writer.send(np.roll(np.random.default_rng(0).integers(0, 255, (32, 48, 3), dtype=np.uint8), 3 * t, axis=1))
+    writer.close()
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Quiet, directory=str(tmp_path)))
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{server.server_port}/clip.mp4"
+        source = open_source(url)
+        assert is_live(url) and source.realtime  # a URL is read by a thread at its own pace
+        got = list(source)
+    finally:
+        server.shutdown()
+    want = list(open_source(video))
+    assert len(got) == len(want) == 6 and all((a == b).all() for a, b in zip(got, want))
+
+
 def test_a_followed_folder_gives_frames_as_they_are_written(tmp_path):
     from PIL import Image
 

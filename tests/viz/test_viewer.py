@@ -296,3 +296,28 @@ def test_web_viewer_is_served_offline_on_localhost(chunk_api, out_dir):
         process.terminate()
         out, _ = process.communicate(timeout=10)
     assert f"http://localhost:{web}/?url=rerun%2Bhttp%3A%2F%2F" in out and str(grpc) in out
+
+
+def test_a_stream_is_logged_step_by_step_at_its_frames(chunk_api, tmp_path):
+    """What `d4rt stream --view` shows: each step at its frames, the camera path growing."""
+    import rerun as rr
+
+    from d4rt.pipeline.stream import stream
+    from d4rt.viewer import log_stream_step
+
+    clip = generate(SyntheticConfig(num_frames=20, height=32, width=48, num_tracks=4), seed=3)
+    steps = list(stream(clip.video, OracleModel(clip, max_frames=8), points=clip.track_queries, resolution=GRID,
+                        progress=False))
+    recording = rr.RecordingStream("d4rt")
+    recording.save(tmp_path / "stream.rrd")
+    path = []
+    for step in steps:
+        log_stream_step(step, recording, path)
+    recording.flush()
+    recording.disconnect()
+    logged = read_rrd(chunk_api, tmp_path / "stream.rrd")
+    assert len(steps) > 1 and sorted(set(logged["/world/points"]["frame"])) == list(range(20))
+    centres = np.concatenate([s.reconstruction.cam_to_world[:, :3, 3] for s in steps])
+    camera_path = logged["/world/camera_path"]
+    assert camera_path["frame"] == [int(s.frames[0]) for s in steps]
+    np.testing.assert_allclose(np.asarray(camera_path["LineStrips3D:strips"][-1][0]), centres, rtol=1e-6)
