@@ -97,8 +97,7 @@ def candidates(descriptors: list[np.ndarray], chunks: list[tuple[int, int]],
     """(i, j, f_i, f_j, similarity) of chunk pairs j ≥ i + 2 whose most similar frames, at
     least a chunk length apart, reach MIN_SIMILARITY; the MAX_CANDIDATES most similar.
     ``descriptors[k]``: (frames of chunk k, D); ``newest``: only the pairs of the last chunk."""
-    rows = np.concatenate(descriptors).astype(np.float64)
-    mean = rows.mean(0)
+    mean = sum(np.asarray(d, np.float64).sum(0) for d in descriptors) / sum(len(d) for d in descriptors)
     unit = []
     for d in descriptors:
         c = d - mean

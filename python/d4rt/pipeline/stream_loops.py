@@ -12,8 +12,8 @@ Sim(3) that moves what the stream gave for that frame into the corrected world. 
 chunks chain on from the corrected one.
 
 Unlike the rest of a stream, what loop closure keeps grows with its length, though little:
-per frame its descriptor, camera and chunk (about 1 KB in memory); per chunk its Sim(3)s;
-and its frames on disk (H·W·3 bytes each, uint8).
+per frame its descriptor (the model's D numbers) and camera (128 bytes) in memory, per chunk
+its Sim(3)s, and the frames on disk (H·W·3 bytes each, uint8).
 """
 
 from __future__ import annotations
@@ -157,8 +157,7 @@ class StreamLoops:
         self.answered: list[Sim3] = []  # the Sim(3) into chunk 0's frame each chunk's step used
         self.current: list[Sim3] = []  # the same after the loop closures so far
         self.loops: list[loops.Loop] = []
-        self.poses = np.zeros((0, 4, 4))  # cam_to_world of every frame answered, as first given
-        self.owner = np.zeros(0, np.int64)  # the chunk that answered each frame
+        self.poses: list[np.ndarray] = []  # per step, its frames' cam_to_world (F,4,4) as first given
 
     def close(self, encoded, start: int, first: int, frames: np.ndarray, correction,
               to_reference: np.ndarray | None) -> StreamCorrection | None:
@@ -188,8 +187,7 @@ class StreamLoops:
         """The step of the last chunk answered its new frames' cameras ``cam_to_world``
         (F,4,4), with the chain's Sim(3)."""
         self.answered.append(self.chain.chained)
-        self.poses = np.concatenate([self.poses, cam_to_world])
-        self.owner = np.concatenate([self.owner, np.full(len(cam_to_world), len(self.chunks) - 1)])
+        self.poses.append(cam_to_world)
 
     def _verify(self, candidate, encoded) -> loops.Loop | None:
         i = candidate[0]
@@ -204,10 +202,11 @@ class StreamLoops:
         world = geometry.sim3_to_matrix(*loops.stack(self.current[:-1])) @ np.linalg.inv(
             geometry.sim3_to_matrix(*loops.stack(self.answered)))
         moves = geometry.matrix_to_sim3(to_reference @ world @ np.linalg.inv(to_reference))
-        scale, rotation, translation = (np.asarray(v)[self.owner] for v in (moves.scale, moves.rotation,
-                                                                            moves.translation))
-        cam_to_world = geometry.apply_sim3_to_poses(scale, rotation, translation, self.poses)
-        return StreamCorrection(np.arange(len(self.owner)), geometry.invert_rigid(cam_to_world), scale, rotation,
+        owner = np.repeat(np.arange(len(self.poses)), [len(p) for p in self.poses])  # each frame's chunk
+        scale, rotation, translation = (np.asarray(v)[owner] for v in (moves.scale, moves.rotation,
+                                                                       moves.translation))
+        cam_to_world = geometry.apply_sim3_to_poses(scale, rotation, translation, np.concatenate(self.poses))
+        return StreamCorrection(np.arange(len(owner)), geometry.invert_rigid(cam_to_world), scale, rotation,
                                 translation, report)
 
     def state(self) -> dict:
@@ -215,7 +214,8 @@ class StreamLoops:
         spool's files are the frames."""
         chain = self.chain
         state = {"ranges": np.array(self.chunks), "descriptors": np.concatenate(self.descriptors),
-                 "poses": self.poses, "owner": self.owner, "pairwise_rms": np.array([r for _, r in chain.pairwise]),
+                 "poses": np.concatenate(self.poses), "answered_frames": np.array([len(p) for p in self.poses]),
+                 "pairwise_rms": np.array([r for _, r in chain.pairwise]),
                  **_sims("pairwise", [p for p, _ in chain.pairwise]),
                  **_sims("answered", self.answered), **_sims("current", self.current)}
         if self.corrections[0] is not None:
@@ -237,7 +237,7 @@ class StreamLoops:
         self.corrections = (np.split(np.asarray(state["corrections"]), cuts) if "corrections" in state
                             else [None] * len(self.chunks))
         self.answered, self.current = _unsims(state, "answered"), _unsims(state, "current")
-        self.poses, self.owner = np.asarray(state["poses"]), np.asarray(state["owner"])
+        self.poses = np.split(np.asarray(state["poses"]), np.cumsum(state["answered_frames"])[:-1])
         numbers = np.asarray(state["loop_numbers"])
         self.loops = [loops.Loop(tuple(int(v) for v in c), tuple(int(v) for v in f), *(float(v) for v in x), sim)
                       for c, f, x, sim in zip(state["loop_chunks"], state["loop_frames"], numbers,
