@@ -14,11 +14,12 @@ import pytest
 from PIL import Image
 
 from d4rt.atomic import atomic_path, recorded_in
+from d4rt.io.sources import FOLLOWS_FROM
 from d4rt.stream_outputs import INDEX, read_index, read_stream
 
 FAST = ["--resolution", "8x8", "--device", "cpu", "--quiet"]
-#: the ffmpeg of imageio-ffmpeg 0.5 (4.2) cannot open a growing file with -follow; 0.6 on (ffmpeg 7) can
-FFMPEG_FOLLOWS = tuple(int(v) for v in __import__("imageio_ffmpeg").__version__.split(".")[:2]) >= (0, 6)
+#: the ffmpeg of imageio-ffmpeg 0.5-0.7 (4.2, 7.0) cannot open a growing file with -follow; 0.8 on (ffmpeg 9) can
+FFMPEG_FOLLOWS = tuple(int(v) for v in __import__("imageio_ffmpeg").__version__.split(".")[:2]) >= FOLLOWS_FROM
 
 
 def _env():

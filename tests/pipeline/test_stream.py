@@ -172,6 +172,14 @@ def test_a_url_is_read_through_ffmpeg_in_real_time_as_the_file_is(tmp_path):
     assert len(got) == len(want) == 6 and all((a == b).all() for a, b in zip(got, want))
 
 
+def test_following_a_growing_file_with_an_ffmpeg_that_cannot_is_one_line(tmp_path, monkeypatch):
+    import imageio_ffmpeg
+
+    monkeypatch.setattr(imageio_ffmpeg, "__version__", "0.7.0")
+    with pytest.raises(ValueError, match=r"needs imageio-ffmpeg >= 0\.8 .* this one is 0\.7\.0"):
+        open_source(tmp_path / "live.ts", follow=True)
+
+
 def test_a_followed_folder_gives_frames_as_they_are_written(tmp_path):
     from PIL import Image
 

@@ -34,6 +34,9 @@ from d4rt.pixels import check_values
 END_MARKER = "END"
 #: seconds between looks at a followed folder or file
 POLL_SECONDS = 0.05
+#: the first imageio-ffmpeg whose ffmpeg (9) opens a video file still being written (those of
+#: 0.5-0.7, ffmpeg 4.2 and 7.0, cannot)
+FOLLOWS_FROM = (0, 8)
 #: what is not a local path for ffmpeg
 URL_SCHEMES = ("rtsp://", "rtsps://", "rtmp://", "http://", "https://", "udp://", "tcp://", "srt://")
 
@@ -140,6 +143,8 @@ def open_source(source, *, follow: bool = False, timeout: float = 10.0, realtime
         if path.is_dir():
             return FrameSource(_folder(path, follow, timeout), text, realtime=bool(realtime), **options)
         if path.is_file() or follow:
+            if follow:
+                _check_ffmpeg_follows()
             return FrameSource(_ffmpeg(text, fps=fps, follow=follow, timeout=timeout, paced=bool(realtime)), text,
                                realtime=bool(realtime), **options)
         raise ValueError(f"no such video file or folder: {text!r} (a URL starts with one of {', '.join(URL_SCHEMES)})")
@@ -226,6 +231,18 @@ def _ffmpeg(source: str, *, fps: float | None = None, follow: bool = False, time
             yield np.frombuffer(data, np.uint8).reshape(height, width, 3)
     finally:
         reader.close()
+
+
+def _check_ffmpeg_follows() -> None:
+    """ValueError when the installed imageio-ffmpeg's ffmpeg cannot open a growing file."""
+    import imageio_ffmpeg
+
+    version = imageio_ffmpeg.__version__
+    if tuple(int(v) for v in version.split(".")[:2]) < FOLLOWS_FROM:
+        wanted = ".".join(map(str, FOLLOWS_FROM))
+        raise ValueError(f"following a video file still being written needs imageio-ffmpeg >= {wanted} (its ffmpeg "
+                         f"opens a growing file), this one is {version}: pip install -U imageio-ffmpeg (or follow "
+                         f"a folder of frames)")
 
 
 def _wait_for_data(path: Path, timeout: float) -> None:
