@@ -331,7 +331,8 @@ class Stream:
 
     def state(self) -> dict | None:
         """Flat numpy arrays: the last L frames, the chunk before and its Sim(3), the live
-        tracks (None before the first step, and after the one step of a one-clip stream)."""
+        tracks, loop closure's state (its frames are the spool's) — None before the first
+        step, and after the one step of a one-clip stream."""
         if self._streamer is None or self._streamer.chunks == 0:
             return None
         return {**{f"chunker.{k}": v for k, v in self._chunker.state().items()}, **self._streamer.state()}
