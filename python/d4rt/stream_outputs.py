@@ -6,7 +6,8 @@ Each step of :func:`d4rt.stream` adds, every file written atomically and recorde
 stop), ``points/points_NNNNN.ply`` (its confident world points), ``depth/depth_NNNNNN.png``
 per frame, ``tracks/tracks_NNNNN.npz`` and ``dense/dense_NNNNN.npz`` (the tracks on its
 frames, with their ids) when asked; with ``--loop-closure``, ``frames/frames_NNNNNN.npy``
-(the step's new frames, which later loops are verified on; removed when the stream ends) and,
+and ``frames/descriptors_NNNNN.npy`` (the step's new frames and its chunk's frame descriptors,
+which later loops are found and verified on; removed when the stream ends) and,
 when the step closed a loop, ``corrections/correction_NNNNN.npz`` (the
 :class:`~d4rt.pipeline.stream_loops.StreamCorrection` of every earlier frame); then
 ``trajectory.txt`` (every frame so far, TUM ``frame tx ty tz qx qy qz qw``, camera to world,
@@ -41,7 +42,7 @@ from d4rt.viz import colorize, write_png
 INDEX, STATE, SPOOL = "stream.json", "state.npz", "frames"
 #: every file a stream folder holds (globs), the index last
 STREAM_FILES = ("chunks/chunk_*.npz", "points/points_*.ply", "depth/depth_*.png", "tracks/tracks_*.npz",
-                "dense/dense_*.npz", f"{SPOOL}/frames_*.npy", "corrections/correction_*.npz", "trajectory.txt",
+                "dense/dense_*.npz", f"{SPOOL}/*.npy", "corrections/correction_*.npz", "trajectory.txt",
                 STATE, INDEX)
 
 
@@ -124,7 +125,7 @@ class StreamWriter:
         """Mark the stream complete (it ended), then remove the frames loop closure kept."""
         with recorded_in(self.out):
             self._index(complete=True)
-        for path in sorted((self.out / SPOOL).glob("frames_*.npy")):
+        for path in sorted((self.out / SPOOL).glob("*.npy")):
             discard(path)
 
     def _depth_images(self, depth: np.ndarray, first: int) -> None:
@@ -145,8 +146,8 @@ class StreamWriter:
 
 
 #: what every state.npz holds (Stream.state): without them a stream cannot go on
-STATE_KEYS = ("chunks", "chunker.count", "chunker.emitted_stop", "chunker.window", "previous_frames",
-              "previous_range", "chained_scale", "to_reference")
+STATE_KEYS = ("chunks", "chunker.count", "chunker.emitted_stop", "chunker.window", "previous_range",
+              "chained_scale", "to_reference")
 
 
 def _read_state(path: Path) -> dict:

@@ -140,7 +140,6 @@ class Streamer:
         self.to_reference: np.ndarray | None = None
         self.lens: tuple | None = None  # the first chunk's (camera model, K, distortion, ok), kept if shared
         self.chunks = 0
-        self._frames: np.ndarray | None = None  # the last chunk's frames
         self.loops = None if not options.loop_closure else StreamLoops(
             model, options, self.chain, None if options.intrinsics is None else self._given_at, FrameSpool(spool))
 
@@ -169,7 +168,7 @@ class Streamer:
         dense = None if self.dense is None else self.dense.step(view)
         if self.loops is not None:
             self.loops.record(cam_to_world)
-        self.chunks, self._frames = self.chunks + 1, frames
+        self.chunks += 1
         return self._record(maps, cameras, frames[new - start], given is not None), tracks, dense, correction
 
     def state(self) -> dict:
@@ -177,7 +176,7 @@ class Streamer:
         _, start, stop, correction = self.chain.previous
         scale, rotation, translation = self.chain.chained
         model, k, distortion, ok = self.lens
-        state = {"chunks": self.chunks, "previous_frames": self._frames, "previous_range": np.array([start, stop]),
+        state = {"chunks": self.chunks, "previous_range": np.array([start, stop]),
                  "chained_scale": scale, "chained_rotation": rotation, "chained_translation": translation,
                  "aligned": self.chain.aligned, "to_reference": self.to_reference, "lens_model": model,
                  "lens_k": k, "lens_ok": ok}
@@ -188,17 +187,17 @@ class Streamer:
                 state |= {f"{name}.{key}": value for key, value in part.state().items()}
         return state
 
-    def restore(self, state: dict) -> None:
-        """Continue after ``state`` (of :meth:`state`): the last chunk encoded again."""
+    def restore(self, state: dict, frames: np.ndarray) -> None:
+        """Continue after ``state`` (of :meth:`state`): the last chunk, of ``frames`` (the
+        chunker's window, which holds just its frames after a step), encoded again."""
         options = self.options
-        frames = np.asarray(state["previous_frames"])
         encoded = encode_frames(self.model, frames, autocast=options.autocast, patches=options.patches)
         start, stop = (int(v) for v in state["previous_range"])
         self.chain.previous = (encoded, start, stop, state.get("previous_correction"))
         self.chain.chained = (float(state["chained_scale"]), np.asarray(state["chained_rotation"]),
                               np.asarray(state["chained_translation"]))
         self.chain.aligned, self.chain.count = bool(state["aligned"]), int(state["chunks"])
-        self.chunks, self._frames, self.to_reference = int(state["chunks"]), frames, np.asarray(state["to_reference"])
+        self.chunks, self.to_reference = int(state["chunks"]), np.asarray(state["to_reference"])
         self.lens = (str(state["lens_model"]), np.asarray(state["lens_k"]), state.get("lens_distortion"),
                      bool(state["lens_ok"]))
         for name, part in (("points", self.points), ("dense", self.dense), ("loops", self.loops)):
@@ -351,7 +350,8 @@ class Stream:
         if self.resume is not None:
             self._chunker.restore({k.partition(".")[2]: v for k, v in self.resume.items()
                                    if k.startswith("chunker.")})
-            self._streamer.restore({k: v for k, v in self.resume.items() if not k.startswith("chunker.")})
+            self._streamer.restore({k: v for k, v in self.resume.items() if not k.startswith("chunker.")},
+                                   np.asarray(self.resume["chunker.window"]))
         return video_size
 
     def _run(self) -> Iterator[StreamStep]:

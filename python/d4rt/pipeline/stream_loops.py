@@ -92,8 +92,9 @@ class StreamCorrection:
 
 class FrameSpool:
     """A stream's frames on disk, in ``folder`` (None: a temporary folder, removed with the
-    spool): ``frames_<first>.npy`` holds frames [first, first + n) of one step. Written
-    atomically (and recorded inside :func:`d4rt.atomic.recorded_in`)."""
+    spool): ``frames_<first>.npy`` holds frames [first, first + n) of one step,
+    ``descriptors_<k>.npy`` chunk k's frame descriptors (written once, not in every state).
+    Written atomically (and recorded inside :func:`d4rt.atomic.recorded_in`)."""
 
     def __init__(self, folder: str | Path | None = None):
         self._temporary = tempfile.TemporaryDirectory(prefix="d4rt-stream-") if folder is None else None
@@ -104,11 +105,29 @@ class FrameSpool:
         return self.folder / f"frames_{first:06d}.npy"
 
     def write(self, first: int, frames: np.ndarray) -> None:
-        self.folder.mkdir(parents=True, exist_ok=True)
-        with atomic_path(self.path(first)) as tmp:
-            with open(tmp, "wb") as f:
-                np.save(f, frames)
+        self._save(self.path(first), frames)
         self.parts[first] = len(frames)
+
+    def write_descriptors(self, chunk: int, descriptors: np.ndarray) -> None:
+        self._save(self._descriptors_path(chunk), descriptors)
+
+    def descriptors(self, chunks: int) -> list[np.ndarray]:
+        """The descriptors of chunks 0 … ``chunks``−1 an earlier stream spooled here."""
+        paths = [self._descriptors_path(k) for k in range(chunks)]
+        missing = [p.name for p in paths if not p.is_file()]
+        if missing:
+            raise FileNotFoundError(f"loop closure goes on from the descriptors the stream spooled; {self.folder} "
+                                    f"lacks {missing[0]}: give the spool folder of the stream resumed")
+        return [np.load(p) for p in paths]
+
+    def _descriptors_path(self, chunk: int) -> Path:
+        return self.folder / f"descriptors_{chunk:05d}.npy"
+
+    def _save(self, path: Path, array: np.ndarray) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.save(f, array)
 
     def reopen(self, count: int) -> None:
         """Take on the files of the frames before ``count`` an earlier stream spooled here;
@@ -170,6 +189,7 @@ class StreamLoops:
         self.spool.write(first, frames[first - start:])
         self.chunks.append((start, stop))
         self.descriptors.append(np.asarray(self.model.describe_frames(encoded))[:stop - start])
+        self.spool.write_descriptors(len(self.chunks) - 1, self.descriptors[-1])
         self.corrections.append(correction)
         self.current.append(chain.chained)
         if loops.not_closable(self.model, len(self.chunks), chain.aligned):
@@ -211,10 +231,10 @@ class StreamLoops:
 
     def state(self) -> dict:
         """Flat arrays (:meth:`restore`), with the chain's consecutive alignments; the
-        spool's files are the frames."""
+        frames and descriptors are the spool's."""
         chain = self.chain
-        state = {"ranges": np.array(self.chunks), "descriptors": np.concatenate(self.descriptors),
-                 "poses": np.concatenate(self.poses), "answered_frames": np.array([len(p) for p in self.poses]),
+        state = {"ranges": np.array(self.chunks), "poses": np.concatenate(self.poses),
+                 "answered_frames": np.array([len(p) for p in self.poses]),
                  "pairwise_rms": np.array([r for _, r in chain.pairwise]),
                  **_sims("pairwise", [p for p, _ in chain.pairwise]),
                  **_sims("answered", self.answered), **_sims("current", self.current)}
@@ -233,7 +253,7 @@ class StreamLoops:
         self.chain.pairwise = list(zip(_unsims(state, "pairwise"), (float(r) for r in state["pairwise_rms"])))
         self.chunks = [tuple(int(v) for v in r) for r in state["ranges"]]
         cuts = np.cumsum([b - a for a, b in self.chunks])[:-1]
-        self.descriptors = np.split(np.asarray(state["descriptors"]), cuts)
+        self.descriptors = self.spool.descriptors(len(self.chunks))
         self.corrections = (np.split(np.asarray(state["corrections"]), cuts) if "corrections" in state
                             else [None] * len(self.chunks))
         self.answered, self.current = _unsims(state, "answered"), _unsims(state, "current")

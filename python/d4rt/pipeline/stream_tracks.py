@@ -172,20 +172,29 @@ def _through_own_queries(tracks: Tracks, rows: np.ndarray, first: int, cameras) 
     return out
 
 
-class PointTracks:
-    """Tracks of given query points (N,3) (t, x, y), each started when its frame arrives."""
+class _StartedTracks:
+    """Tracks started one after another: the live ones and how many have started; their
+    state for a resumed stream."""
 
-    def __init__(self, points_txy: np.ndarray):
-        self.points = np.asarray(points_txy, np.float64)
+    def __init__(self):
         self.live = LiveTracks()
-        self.started = 0  # points sorted by frame: those before it have started
-        self._order = np.argsort(self.points[:, 0], kind="stable")
+        self.started = 0
 
     def state(self) -> dict:
         return {"started": self.started, **self.live.state()}
 
     def restore(self, state: dict) -> None:
         self.started, self.live = int(state["started"]), LiveTracks.restore(state)
+
+
+class PointTracks(_StartedTracks):
+    """Tracks of given query points (N,3) (t, x, y), each started when its frame arrives
+    (``started``: the points, sorted by frame, before it have started)."""
+
+    def __init__(self, points_txy: np.ndarray):
+        super().__init__()
+        self.points = np.asarray(points_txy, np.float64)
+        self._order = np.argsort(self.points[:, 0], kind="stable")
 
     def step(self, view: ChunkView) -> TrackStep:
         self.live.hand_on(view.start)
@@ -198,18 +207,15 @@ class PointTracks:
         return self.live.decode(view)[0]
 
 
-class DenseStreamTracks:
+class DenseStreamTracks(_StartedTracks):
     """Paper Algorithm 1 on a (h, w) grid of every frame, chunk by chunk: the continued tracks
     mark the grid pixels of the chunk's new frames they pass through while visible; rounds of
     at most ``tracks_per_batch`` new tracks then seed the earliest pixels left."""
 
     def __init__(self, grid: tuple[int, int], tracks_per_batch: int = 2048,
                  visibility_threshold: float = VISIBILITY_THRESHOLD):
+        super().__init__()
         self.grid, self.tracks_per_batch, self.visibility_threshold = grid, tracks_per_batch, visibility_threshold
-        self.live = LiveTracks()
-        self.started = 0
-
-    state, restore = PointTracks.state, PointTracks.restore
 
     def step(self, view: ChunkView) -> TrackStep:
         self.live.hand_on(view.start)
