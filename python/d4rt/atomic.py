@@ -239,6 +239,13 @@ def recorded_in(folder: str | Path) -> Iterator[Path]:
         _recording.reset(token)
 
 
+def recording(path: str | Path) -> bool:
+    """Whether writes to ``path`` are recorded now: it lies under an enclosing
+    :func:`recorded_in` block's folder."""
+    state = _recording.get()
+    return state is not None and Path(path).absolute().is_relative_to(state[0])
+
+
 def check_writable(path: str | Path, cache: dict[Path, set[str]] | None = None) -> None:
     """ValueError when writing ``path`` would replace a file d4rt did not write."""
     path = Path(path)

@@ -285,7 +285,6 @@ def cmd_reconstruct(args) -> int:
 
 def cmd_stream(args) -> int:
     """``d4rt stream SOURCE -o OUT``: each chunk's outputs written as it is done (d4rt.stream_outputs)."""
-    from d4rt.atomic import recorded_in
     from d4rt.io import folders
     from d4rt.io.sources import is_live
     from d4rt.pipeline.stream import stream
@@ -305,10 +304,9 @@ def cmd_stream(args) -> int:
                        follow=args.follow, timeout=args.timeout, realtime=args.realtime or None, fps=args.fps,
                        max_lag=args.max_lag, resume=writer.resume, spool=Path(args.output) / SPOOL, options=options)
         recording, path = (_live_view(args) if args.view else None), []
-        with recorded_in(args.output):  # the frames loop closure spools are d4rt's
-            for step in steps:
-                writer.write(step, steps.state())
-                _show_step(step, args, recording, path)
+        for step in steps:
+            writer.write(step, steps.state())
+            _show_step(step, args, recording, path)
         writer.finish()
     print(f"wrote {writer.frames} frames in {writer.chunks} chunks to {args.output}")
     return 0

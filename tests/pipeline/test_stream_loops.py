@@ -159,3 +159,15 @@ def test_a_stream_folder_with_loop_closure_reads_back_corrected_and_goes_on_afte
     np.testing.assert_allclose(trajectory[:, 1:4], np.linalg.inv(offline.world_to_cam)[:, :3, 3], atol=1e-6)
     assert not list((out / SPOOL).glob("frames_*.npy"))  # the spool goes once the stream is complete
     assert len(list((out / "corrections").glob("correction_*.npz"))) == 1
+
+
+def test_a_spool_folder_holding_a_users_file_of_its_names_is_refused_never_replaced(tmp_path):
+    clip = orbit(0.5, 12)
+    mine = tmp_path / "frames_000000.npy"
+    np.save(mine, np.arange(3))
+    with pytest.raises(ValueError, match="refusing to replace .*frames_000000.npy"):
+        list(stream(clip.video, drifting(clip), loop_closure=True, spool=tmp_path, **OPTIONS))
+    np.testing.assert_array_equal(np.load(mine), np.arange(3))
+    again = tmp_path / "again"
+    list(stream(clip.video, drifting(clip), loop_closure=True, spool=again, **OPTIONS))
+    list(stream(clip.video, drifting(clip), loop_closure=True, spool=again, **OPTIONS))  # its own files: replaced

@@ -19,13 +19,14 @@ its Sim(3)s, and the frames on disk (H·W·3 bytes each, uint8).
 from __future__ import annotations
 
 import tempfile
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from d4rt import geometry
-from d4rt.atomic import atomic_path
+from d4rt.atomic import atomic_path, recorded_in, recording
 from d4rt.pipeline import loops
 from d4rt.pipeline.decoding import encode_frames
 
@@ -94,7 +95,8 @@ class FrameSpool:
     """A stream's frames on disk, in ``folder`` (None: a temporary folder, removed with the
     spool): ``frames_<first>.npy`` holds frames [first, first + n) of one step,
     ``descriptors_<k>.npy`` chunk k's frame descriptors (written once, not in every state).
-    Written atomically (and recorded inside :func:`d4rt.atomic.recorded_in`)."""
+    Written atomically and recorded as d4rt's (:func:`d4rt.atomic.recorded_in`: in the spool
+    folder, or in the output folder holding it); a file of the user's there is refused."""
 
     def __init__(self, folder: str | Path | None = None):
         self._temporary = tempfile.TemporaryDirectory(prefix="d4rt-stream-") if folder is None else None
@@ -125,7 +127,8 @@ class FrameSpool:
 
     def _save(self, path: Path, array: np.ndarray) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path) as tmp:
+        owner = nullcontext() if recording(path) else recorded_in(self.folder)  # a user's file is never replaced
+        with owner, atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
                 np.save(f, array)
 
